@@ -1,0 +1,95 @@
+"""Command line of SPEC §6.
+
+    python -m diamond_ocp solve CONFIG [--method convex|jerk|phase_plane] [--N INT] [--out DIR]
+
+Exit status: 0 success; 1 infeasible task or solver failure; 2 bad input (config or
+arguments). Expected failures print one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .config import METHODS
+from .errors import ConfigError, DiamondError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # exit 2 with a one-line message, as argparse does
+        self.print_usage(sys.stderr)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--N = {text!r}: must be a whole number") from None
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"--N = {text!r}: must be at least 2")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m diamond_ocp",
+                     description="Time-optimal pick-and-place trajectories for the Diamond robot.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("solve", help="plan the trajectory of a config and write the outputs")
+    p.add_argument("config", help="YAML config (SPEC §5)")
+    p.add_argument("--method", choices=METHODS, help="planner (default: the config's)")
+    p.add_argument("--N", type=_positive_int, help="grid intervals (default: the config's)")
+    p.add_argument("--out", help="output directory (default: out/<config stem>/)")
+    return parser
+
+
+def _summary_lines(result) -> list[str]:
+    s = result.summary()
+
+    def ratio(x):
+        return "n/a" if x is None else f"{x:.4f}"
+
+    return [
+        f"method            {s['method']}",
+        f"N                 {s['N']}",
+        f"traversal time    {s['traversal_time']:.6f} s",
+        f"solve time        {s['solve_time']:.3f} s",
+        f"status            {s['status']}",
+        f"peak |tau|/tau_max    {ratio(s['peak_torque_ratio'])}",
+        f"peak |qd|/qd_max      {ratio(s['peak_velocity_ratio'])}",
+        f"peak |sddd|/jerk_max  {ratio(s['peak_jerk_ratio'])}",
+    ]
+
+
+def cmd_solve(args) -> int:
+    from .config import load_config
+    from .io import discard_outputs, write_outputs
+    from .solvers import solve
+
+    problem = load_config(args.config)
+    out = Path(args.out) if args.out else Path("out") / Path(args.config).stem
+    try:
+        result = solve(problem, method=args.method, N=args.N)
+    except DiamondError:
+        discard_outputs(out)
+        raise
+    written = write_outputs(result, out)
+    print("\n".join(_summary_lines(result)))
+    print(f"wrote {len(written)} files to {out}/")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "solve":
+            return cmd_solve(args)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except DiamondError as exc:
+        kind = type(exc).__name__.replace("Error", "").lower() or "error"
+        print(f"{kind}: {exc}", file=sys.stderr)
+        return exc.exit_status
+    return 2

@@ -1,0 +1,145 @@
+"""Path coefficients: the model evaluated along the path (paper eqs. 2–4), and the grid.
+
+Like toppra's constraints, this stage turns (robot, path, grid) into plain arrays and knows
+nothing about solvers: the convex transcription, the jerk transcription, the maximum path
+velocity curve and the phase-plane baseline all read the same arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from .config import Problem
+from .errors import PathError
+from .model import DiamondModel
+from .path import Path, build_path
+
+# Grid density on the corners relative to the straight lines: the coefficients vary on the
+# corner scale (~1 cm) there, and on the robot scale (~0.5 m) on the straight lines.
+CORNER_DENSITY = 6.0
+# Singularity margins of the workspace check (dimensionless sines, see model.conditioning).
+SERIAL_MARGIN = 0.05 ** 2   # sin²α: arm and distal rod closer than ~3° to aligned
+PARALLEL_MARGIN = 0.05      # distal rods closer than ~3° to parallel
+WORKSPACE_CHECK_STEP = 2e-4  # m, spacing of the workspace check along s
+
+
+@dataclass(frozen=True)
+class Coefficients:
+    """Model terms at path parameters ``s`` (shape (n,)); every other array is (n, 2).
+
+    f, f_s, f_ss: platform position [m] and its s-derivatives [-, 1/m].
+    q, q_s, q_ss: joint angles [rad] and s-derivatives [rad/m, rad/m^2].
+    a2, a1, a0: torque coefficients of τ = a2 s̈ + a1 ṡ² + a0 (eq. 4) [N s^2, N, N m]
+    (a2 in N m/(m/s^2), a1 in N m/(m/s)^2, a0 in N m).
+    """
+
+    s: np.ndarray
+    f: np.ndarray
+    f_s: np.ndarray
+    f_ss: np.ndarray
+    q: np.ndarray
+    q_s: np.ndarray
+    q_ss: np.ndarray
+    a2: np.ndarray
+    a1: np.ndarray
+    a0: np.ndarray
+
+    def torque(self, sdd, sd2) -> np.ndarray:
+        """τ = a2 s̈ + a1 ṡ² + a0 [N m], shape (n, 2); sdd, sd2 broadcast against (n,)."""
+        sdd = np.asarray(sdd, dtype=float)[..., None]
+        sd2 = np.asarray(sd2, dtype=float)[..., None]
+        return self.a2 * sdd + self.a1 * sd2 + self.a0
+
+
+class PathDynamics:
+    """The robot model along one path: r = f(s) composed with the CasADi model."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        self.model = DiamondModel(problem.robot)
+        self.path: Path = build_path(problem.path)
+        s = ca.SX.sym("s")
+        f, f_s, f_ss, _ = self.path.casadi_function()(s)
+        q, q_s, q_ss, a2, a1, a0, _ = self.model.path_terms(f, f_s, f_ss)
+        self._terms = ca.Function(
+            "terms", [s], [f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0])
+        self._cond = ca.Function("cond", [s], [self.model.conditioning(f)])
+        self.check_workspace()
+
+    @property
+    def length(self) -> float:
+        return self.path.length
+
+    def at(self, s) -> Coefficients:
+        """Evaluate every term at the path parameters s (m), shape (n,)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        outs = self._terms(s.reshape(1, -1))
+        arrays = [np.asarray(o).T for o in outs]  # each (n, 2)
+        return Coefficients(s, *arrays)
+
+    @cached_property
+    def fine(self) -> Coefficients:
+        """Terms on the dense workspace-check grid (used for checks and the MPVC plot)."""
+        n = max(int(np.ceil(self.length / WORKSPACE_CHECK_STEP)), 200)
+        return self.at(np.unique(np.concatenate([np.linspace(0, self.length, n + 1),
+                                                 self.path.joints])))
+
+    def check_workspace(self) -> None:
+        """Raise PathError where the path leaves the workspace or nears a singularity."""
+        n = max(int(np.ceil(self.length / WORKSPACE_CHECK_STEP)), 200)
+        s = np.linspace(0.0, self.length, n + 1)
+        r = self.path.eval(s)
+        if np.any(r[:, 1] >= 0):
+            k = int(np.argmax(r[:, 1] >= 0))
+            raise PathError(
+                f"path point r = ({r[k, 0]:.4f}, {r[k, 1]:.4f}) m at s = {s[k]:.4f} m is not "
+                "below the base (y < 0 required, SPEC §1)")
+        m = np.asarray(self._cond(s.reshape(1, -1)))  # (3, n+1)
+        for i in range(2):
+            if np.any(m[i] < 0):
+                k = int(np.argmax(m[i] < 0))
+                raise PathError(
+                    f"path point r = ({r[k, 0]:.4f}, {r[k, 1]:.4f}) m at s = {s[k]:.4f} m is "
+                    f"out of reach of chain {i + 1} (|C - A| must lie within "
+                    "[|l2 - l1|, l1 + l2])")
+            if np.any(m[i] < SERIAL_MARGIN):
+                k = int(np.argmin(m[i]))
+                raise PathError(
+                    f"path passes near a serial singularity of chain {i + 1} at s = "
+                    f"{s[k]:.4f} m, r = ({r[k, 0]:.4f}, {r[k, 1]:.4f}) m: arm and distal rod "
+                    f"{np.degrees(np.arcsin(np.sqrt(max(m[i, k], 0)))):.2f}° from aligned "
+                    f"(at least {np.degrees(np.arcsin(np.sqrt(SERIAL_MARGIN))):.1f}° needed)")
+        if np.any(np.abs(m[2]) < PARALLEL_MARGIN) or np.any(np.sign(m[2]) != np.sign(m[2, 0])):
+            k = int(np.argmin(np.abs(m[2])))
+            raise PathError(
+                f"path passes near a parallel singularity at s = {s[k]:.4f} m, "
+                f"r = ({r[k, 0]:.4f}, {r[k, 1]:.4f}) m: distal rods "
+                f"{np.degrees(np.arcsin(min(abs(m[2, k]), 1))):.2f}° from parallel "
+                f"(at least {np.degrees(np.arcsin(PARALLEL_MARGIN)):.1f}° needed)")
+
+
+def make_grid(path: Path, N: int) -> np.ndarray:
+    """N+1 grid nodes on [0, L], with a node at every segment joint.
+
+    Intervals are shared out among the segments in proportion to length × density (density
+    CORNER_DENSITY on the corners, 1 on the straight lines), at least one per segment, and
+    are uniform within a segment.
+    """
+    segs = path.segments
+    if N < len(segs):
+        # Too few intervals to give every segment one: a uniform grid instead.
+        return np.linspace(0.0, path.length, N + 1)
+    w = np.array([seg.length * (CORNER_DENSITY if seg.name.startswith("corner") else 1.0)
+                  for seg in segs])
+    share = w / w.sum() * N
+    n = np.maximum(1, np.floor(share).astype(int))
+    while n.sum() < N:  # largest remainders first
+        n[np.argmax(share - n)] += 1
+    while n.sum() > N:
+        n[np.argmax(np.where(n > 1, n - share, -np.inf))] -= 1
+    nodes = [np.linspace(seg.s0, seg.s0 + seg.length, k + 1)[:-1] for seg, k in zip(segs, n)]
+    return np.concatenate(nodes + [np.array([path.length])])

@@ -1,0 +1,286 @@
+"""Config: YAML → validated, frozen dataclasses (SPEC §5).
+
+One validation pass checks every key before anything is built: unknown keys, missing keys,
+types, signs and the geometric rules of the path (SPEC §3). Every error names the key path,
+the value and the rule, e.g. ``path.corner = 0.03: must not exceed path.lift (0.025 m)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Mapping
+
+from .errors import ConfigError
+
+Method = Literal["convex", "jerk", "phase_plane"]
+METHODS: tuple[str, ...] = ("convex", "jerk", "phase_plane")
+
+
+@dataclass(frozen=True)
+class Robot:
+    """Geometry [m] and lumped mass model [kg, kg m^2] of SPEC §2."""
+
+    l1: float
+    l2: float
+    e_base: float
+    e_platform: float
+    I_arm: float
+    m_arm: float
+    l_c: float
+    m_dist: float
+    m_platform: float
+    m_payload: float
+    g: float = 9.81
+
+    @property
+    def e(self) -> float:
+        """Half-span of the equivalent five-bar, e = e_base - e_platform [m]."""
+        return self.e_base - self.e_platform
+
+
+@dataclass(frozen=True)
+class Limits:
+    """|tau_i| <= tau_max [N m], |qd_i| <= qd_max [rad/s], |sddd| <= jerk_max [m/s^3]."""
+
+    tau_max: float
+    qd_max: float | None = None
+    jerk_max: float | None = None
+
+
+@dataclass(frozen=True)
+class PathSpec:
+    """Pick-and-place path of SPEC §3: points [m], lift [m], corner size [m]."""
+
+    pick: tuple[float, float]
+    place: tuple[float, float]
+    lift: float
+    corner: float
+
+    @property
+    def y_top(self) -> float:
+        """Height of the horizontal segment [m]."""
+        return self.pick[1] + self.lift
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    method: Method
+    N: int = 200
+    max_iter: int = 3000
+
+
+@dataclass(frozen=True)
+class OutputOptions:
+    sample_rate: float = 1000.0
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A validated planning problem; ``source`` is the config file it came from, if any."""
+
+    robot: Robot
+    limits: Limits
+    path: PathSpec
+    solver: SolverOptions
+    output: OutputOptions
+    source: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved config (defaults filled in), as plain YAML/JSON data."""
+        d = {
+            "robot": dataclasses.asdict(self.robot),
+            "limits": dataclasses.asdict(self.limits),
+            "path": {
+                "pick": list(self.path.pick),
+                "place": list(self.path.place),
+                "lift": self.path.lift,
+                "corner": self.path.corner,
+            },
+            "solver": dataclasses.asdict(self.solver),
+            "output": dataclasses.asdict(self.output),
+        }
+        return d
+
+    def replace(self, **sections: Mapping[str, Any]) -> "Problem":
+        """A new validated problem with some keys changed, e.g. ``replace(limits={"qd_max": 8})``."""
+        d = self.to_dict()
+        for name, changes in sections.items():
+            if name not in d:
+                raise ConfigError(f"{name}: unknown section (allowed: {', '.join(d)})")
+            d[name].update(changes)
+        return problem_from_dict(d, source=self.source)
+
+
+# --- validation -------------------------------------------------------------------------
+
+_REQUIRED, _OPTIONAL = True, False
+
+_ROBOT_KEYS = {
+    # key: (required, rule) with rule one of "positive", "nonnegative"
+    "l1": (_REQUIRED, "positive"),
+    "l2": (_REQUIRED, "positive"),
+    "e_base": (_REQUIRED, "positive"),
+    "e_platform": (_REQUIRED, "nonnegative"),
+    "I_arm": (_REQUIRED, "positive"),
+    "m_arm": (_REQUIRED, "nonnegative"),
+    "l_c": (_REQUIRED, "nonnegative"),
+    "m_dist": (_REQUIRED, "nonnegative"),
+    "m_platform": (_REQUIRED, "nonnegative"),
+    "m_payload": (_REQUIRED, "nonnegative"),
+    "g": (_OPTIONAL, "nonnegative"),
+}
+_LIMIT_KEYS = {
+    "tau_max": (_REQUIRED, "positive"),
+    "qd_max": (_OPTIONAL, "positive"),
+    "jerk_max": (_OPTIONAL, "positive"),
+}
+_SECTIONS = ("robot", "limits", "path", "solver", "output")
+
+
+def _number(value: Any, key: str, rule: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{key} = {value!r}: must be a number")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ConfigError(f"{key} = {value!r}: must be a finite number")
+    if rule == "positive" and not x > 0:
+        raise ConfigError(f"{key} = {value!r}: must be positive")
+    if rule == "nonnegative" and not x >= 0:
+        raise ConfigError(f"{key} = {value!r}: must not be negative")
+    return x
+
+
+def _mapping(value: Any, key: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{key} = {value!r}: must be a mapping of keys to values")
+    return value
+
+
+def _check_keys(section: Mapping[str, Any], name: str, allowed, required=()) -> None:
+    for k in section:
+        if k not in allowed:
+            raise ConfigError(
+                f"{name}.{k}: unknown key (allowed: {', '.join(allowed)})"
+            )
+    for k in required:
+        if k not in section:
+            raise ConfigError(f"{name}.{k}: missing (required)")
+
+
+def _numbers(section: Mapping[str, Any], name: str, schema) -> dict[str, float | None]:
+    _check_keys(section, name, schema, [k for k, (req, _) in schema.items() if req])
+    out: dict[str, float | None] = {}
+    for k, (req, rule) in schema.items():
+        if k in section and not (not req and section[k] is None):
+            out[k] = _number(section[k], f"{name}.{k}", rule)
+    return out
+
+
+def _point(value: Any, key: str) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise ConfigError(f"{key} = {value!r}: must be a point [x, y] in metres")
+    return (_number(value[0], f"{key}[0]", "any"), _number(value[1], f"{key}[1]", "any"))
+
+
+def _integer(value: Any, key: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{key} = {value!r}: must be a whole number")
+    if value < minimum:
+        raise ConfigError(f"{key} = {value!r}: must be at least {minimum}")
+    return value
+
+
+def _path(section: Mapping[str, Any]) -> PathSpec:
+    _check_keys(section, "path", ("pick", "place", "lift", "corner"),
+                ("pick", "place", "lift", "corner"))
+    pick = _point(section["pick"], "path.pick")
+    place = _point(section["place"], "path.place")
+    lift = _number(section["lift"], "path.lift", "positive")
+    corner = _number(section["corner"], "path.corner", "positive")
+    if pick == place:
+        raise ConfigError(f"path.place = {list(place)}: must differ from path.pick")
+    # Straight lengths of SPEC §3 must be >= 0.
+    if lift < corner:
+        raise ConfigError(
+            f"path.corner = {corner:g}: must not exceed path.lift ({lift:g} m), "
+            "the first straight segment would have negative length")
+    span = abs(place[0] - pick[0])
+    if span < 2 * corner:
+        raise ConfigError(
+            f"path.corner = {corner:g}: two corners need 2*corner <= |place.x - pick.x| "
+            f"= {span:g} m")
+    drop = pick[1] + lift - corner - place[1]
+    if drop < 0:
+        raise ConfigError(
+            f"path.place[1] = {place[1]:g}: the place point must lie at least path.corner "
+            f"({corner:g} m) below the horizontal segment at y = {pick[1] + lift:g} m")
+    return PathSpec(pick=pick, place=place, lift=lift, corner=corner)
+
+
+def problem_from_dict(data: Any, source: str | None = None) -> Problem:
+    """Validate a config given as nested mappings (as parsed from YAML) into a Problem."""
+    data = _mapping(data, "config")
+    _check_keys(data, "config", _SECTIONS, ("robot", "limits", "path"))
+    rb = _numbers(_mapping(data["robot"], "robot"), "robot", _ROBOT_KEYS)
+    robot = Robot(**{k: v for k, v in rb.items() if v is not None})
+    if not robot.e_platform < robot.e_base:
+        raise ConfigError(
+            f"robot.e_platform = {robot.e_platform:g}: must be smaller than robot.e_base "
+            f"({robot.e_base:g} m), the five-bar half-span e_base - e_platform must be positive")
+    limits = Limits(**_numbers(_mapping(data["limits"], "limits"), "limits", _LIMIT_KEYS))
+    path = _path(_mapping(data["path"], "path"))
+
+    sv = _mapping(data.get("solver") or {}, "solver")
+    _check_keys(sv, "solver", ("method", "N", "max_iter"))
+    default_method = "jerk" if limits.jerk_max is not None else "convex"
+    method = sv.get("method") or default_method
+    method = check_method(method, "solver.method")
+    if method == "jerk" and limits.jerk_max is None:
+        raise ConfigError("solver.method = 'jerk': needs limits.jerk_max")
+    solver = SolverOptions(
+        method=method,
+        N=check_N(sv.get("N", 200), "solver.N"),
+        max_iter=_integer(sv.get("max_iter", 3000), "solver.max_iter", 1),
+    )
+    ov = _mapping(data.get("output") or {}, "output")
+    _check_keys(ov, "output", ("sample_rate",))
+    output = OutputOptions(
+        sample_rate=_number(ov.get("sample_rate", 1000.0), "output.sample_rate", "positive"))
+    return Problem(robot=robot, limits=limits, path=path, solver=solver, output=output,
+                   source=source)
+
+
+def check_method(method: Any, key: str = "method") -> str:
+    if method not in METHODS:
+        raise ConfigError(f"{key} = {method!r}: unknown method (allowed: {', '.join(METHODS)})")
+    return method
+
+
+def check_N(N: Any, key: str = "N") -> int:
+    return _integer(N, key, 2)
+
+
+def load_config(path: str | Path) -> Problem:
+    """Read and validate a YAML config file (SPEC §5). Raises ConfigError on bad input."""
+    import yaml
+
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: config file not found") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read the config file ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ConfigError(f"{p}: YAML does not parse{where}: {problem}") from None
+    if data is None:
+        raise ConfigError(f"{p}: the config file is empty")
+    return problem_from_dict(data, source=str(p))

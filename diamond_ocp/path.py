@@ -1,0 +1,213 @@
+"""The five-segment pick-and-place path of paper Section 4 (SPEC §3).
+
+Every segment is a polynomial in its own parameter u ∈ [0, length]:
+r(u) = Σ_j c_j u^j with c_j ∈ R² (degree 1 for the straight lines, 5 for the corners).
+The path parameter s ∈ [0, L] concatenates the segment parameters; on the straight lines it
+is arc length, on the corners it is the paper's ŝ, which is close to but not exactly arc
+length (|f'| deviates from 1 by about 0.1 %), so |f'| ≠ 1 is kept in every formula.
+
+Corners (paper eq. 13–14): in a local frame at the corner's start, x̂ along the direction of
+travel and ŷ up,
+
+    first corner  (up → across):  x̂ = a₃ŝ³ + a₄ŝ⁴ + a₅ŝ⁵,     ŷ = ŝ + b₃ŝ³ + b₄ŝ⁴ + b₅ŝ⁵
+    second corner (across → down): x̂ = ŝ + a₃ŝ³ + a₄ŝ⁴ + a₅ŝ⁵, ŷ = b₃ŝ³ + b₄ŝ⁴ + b₅ŝ⁵
+
+with A·(a₅, a₄, a₃) = c and A·(b₅, b₄, b₃) = d, A = [[ŝ₁², ŝ₁, 1], [5ŝ₁², 4ŝ₁, 3],
+[10ŝ₁², 6ŝ₁, 3]]. The right-hand sides follow from the boundary conditions (value, unit
+tangent, zero curvature at both ends):
+
+    first corner:  c = (x̂₁/ŝ₁³, 1/ŝ₁², 0),         d = ((ŷ₁ − ŝ₁)/ŝ₁³, −1/ŝ₁², 0)
+    second corner: c = ((x̂₁ − ŝ₁)/ŝ₁³, −1/ŝ₁², 0),  d = (ŷ₁/ŝ₁³, −1/ŝ₁², 0)
+
+Erratum: the paper prints +1/ŝ₁² as the second entry of c for the second corner; with it
+x̂'(ŝ₁) = 2 instead of 0 (the curve would not end vertically). −1/ŝ₁² is what x̂'(ŝ₁) = 0
+requires. ŝ₁ is the arc length of the very curve whose coefficients depend on ŝ₁; the fixed
+point ŝ₁ = ∫₀^ŝ₁ |f'(ŝ; ŝ₁)| dŝ is solved to 1e-12 m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import PathSpec
+
+S1_TOL = 1e-12  # m, tolerance of the arc-length fixed point for ŝ₁ (SPEC §3)
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(64)  # exact for |f'| to ~1e-16
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One polynomial segment: r(u) = Σ_j coeffs[j] u^j, u ∈ [0, length], s = s0 + u."""
+
+    name: str
+    s0: float          # m, path parameter at the segment start
+    length: float      # m, parameter length
+    coeffs: np.ndarray  # (deg+1, 2), m^(1-j)
+
+    def eval(self, u: np.ndarray, order: int = 0) -> np.ndarray:
+        """d^order r / du^order at u, shape (len(u), 2)."""
+        u = np.asarray(u, dtype=float)
+        out = np.zeros(u.shape + (2,))
+        for j in range(order, len(self.coeffs)):
+            fac = 1.0
+            for k in range(order):
+                fac *= j - k
+            out += fac * np.multiply.outer(u ** (j - order), self.coeffs[j])
+        return out
+
+
+def corner_polynomials(x1: float, y1: float, s1: float, second: bool):
+    """Coefficients (a_0..a_5), (b_0..b_5) of the corner in its local frame (eq. 13–14)."""
+    A = np.array([[s1**2, s1, 1.0], [5 * s1**2, 4 * s1, 3.0], [10 * s1**2, 6 * s1, 3.0]])
+    if not second:
+        c = np.array([x1 / s1**3, 1 / s1**2, 0.0])
+        d = np.array([(y1 - s1) / s1**3, -1 / s1**2, 0.0])
+        a = np.zeros(6)
+        b = np.zeros(6)
+        b[1] = 1.0
+    else:  # erratum: -1/ŝ₁² (not +1/ŝ₁²) makes x̂'(ŝ₁) = 0
+        c = np.array([(x1 - s1) / s1**3, -1 / s1**2, 0.0])
+        d = np.array([y1 / s1**3, -1 / s1**2, 0.0])
+        a = np.zeros(6)
+        b = np.zeros(6)
+        a[1] = 1.0
+    a[5], a[4], a[3] = np.linalg.solve(A, c)
+    b[5], b[4], b[3] = np.linalg.solve(A, d)
+    return a, b
+
+
+def _arc_length(a: np.ndarray, b: np.ndarray, s1: float) -> float:
+    u = 0.5 * s1 * (_GL_NODES + 1.0)
+    da = np.polynomial.polynomial.polyval(u, np.polynomial.polynomial.polyder(a))
+    db = np.polynomial.polynomial.polyval(u, np.polynomial.polynomial.polyder(b))
+    return 0.5 * s1 * float(np.dot(_GL_WEIGHTS, np.hypot(da, db)))
+
+
+def corner_s1(x1: float, y1: float, second: bool) -> float:
+    """Solve the fixed point ŝ₁ = arc length of the corner curve built with ŝ₁ (to 1e-12 m).
+
+    h(ŝ₁) = length(ŝ₁) − ŝ₁ is found by bracketing from the chord (where h ≥ 0, as any curve
+    is at least as long as its chord) and then bisection/secant steps.
+    """
+
+    def h(s1):
+        return _arc_length(*corner_polynomials(x1, y1, s1, second), s1) - s1
+
+    lo = float(np.hypot(x1, y1))
+    hi = lo
+    while h(hi) > 0:
+        hi *= 1.5
+        if hi > 100 * lo:
+            raise RuntimeError("no arc-length fixed point for the corner")
+    h_lo, h_hi = h(lo), h(hi)
+    for _ in range(200):
+        mid = hi - h_hi * (hi - lo) / (h_hi - h_lo) if h_hi != h_lo else 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            mid = 0.5 * (lo + hi)
+        h_mid = h(mid)
+        if h_mid > 0:
+            lo, h_lo = mid, h_mid
+        else:
+            hi, h_hi = mid, h_mid
+        if hi - lo < S1_TOL or abs(h_mid) < 0.1 * S1_TOL:
+            return mid
+        # keep the bracket shrinking even if secant steps stall at one end
+        if (hi - lo) > 0.5 * S1_TOL and _ % 3 == 2:
+            m = 0.5 * (lo + hi)
+            hm = h(m)
+            if hm > 0:
+                lo, h_lo = m, hm
+            else:
+                hi, h_hi = m, hm
+    return 0.5 * (lo + hi)
+
+
+@dataclass(frozen=True)
+class Path:
+    """The concatenated path r = f(s), s ∈ [0, length]."""
+
+    segments: tuple[Segment, ...]
+    direction: float  # +1 moving left to right, -1 right to left
+
+    @property
+    def length(self) -> float:
+        last = self.segments[-1]
+        return last.s0 + last.length
+
+    @property
+    def joints(self) -> np.ndarray:
+        """s at the segment boundaries, including 0 and L (m)."""
+        return np.array([seg.s0 for seg in self.segments] + [self.length])
+
+    def segment_index(self, s: np.ndarray) -> np.ndarray:
+        starts = np.array([seg.s0 for seg in self.segments])
+        return np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self.segments) - 1)
+
+    def eval(self, s, order: int = 0) -> np.ndarray:
+        """d^order f / ds^order at s (array, m), shape (len(s), 2)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        idx = self.segment_index(s)
+        out = np.empty(s.shape + (2,))
+        for i, seg in enumerate(self.segments):
+            m = idx == i
+            if np.any(m):
+                out[m] = seg.eval(s[m] - seg.s0, order)
+        return out
+
+    def casadi_function(self):
+        """CasADi Function s -> (f, f_s, f_ss, f_sss), piecewise over the segments."""
+        import casadi as ca
+
+        s = ca.SX.sym("s")
+        outs = []
+        for order in range(4):
+            expr = None
+            for seg in reversed(self.segments):
+                u = s - seg.s0
+                e = ca.SX.zeros(2, 1)
+                for j in range(order, len(seg.coeffs)):
+                    fac = float(np.prod([j - k for k in range(order)])) if order else 1.0
+                    e += fac * u ** (j - order) * ca.DM(seg.coeffs[j])
+                expr = e if expr is None else ca.if_else(s < seg.s0 + seg.length, e, expr)
+            outs.append(expr)
+        return ca.Function("path", [s], outs, ["s"], ["f", "f_s", "f_ss", "f_sss"])
+
+
+def build_path(spec: PathSpec) -> Path:
+    """The five segments of SPEC §3; zero-length straight segments are left out."""
+    (xp, yp), (xq, yq) = spec.pick, spec.place
+    c = spec.corner
+    sign = 1.0 if xq > xp else -1.0
+    y_top = spec.y_top
+
+    def line(name, start, direction, length):
+        return name, length, np.array([start, direction], dtype=float)
+
+    def corner(name, start, second):
+        x1, y1 = (c, -c) if second else (c, c)
+        s1 = corner_s1(x1, y1, second)
+        a, b = corner_polynomials(x1, y1, s1, second)
+        coeffs = np.stack([sign * a, b], axis=1)
+        coeffs[0] += start
+        return name, s1, coeffs
+
+    l1 = spec.lift - c
+    l3 = abs(xq - xp) - 2 * c
+    l5 = (y_top - c) - yq
+    pieces = [
+        line("lift", (xp, yp), (0.0, 1.0), l1),
+        corner("corner1", (xp, yp + l1), second=False),
+        line("traverse", (xp + sign * c, y_top), (sign, 0.0), l3),
+        corner("corner2", (xp + sign * (c + l3), y_top), second=True),
+        line("drop", (xq, y_top - c), (0.0, -1.0), l5),
+    ]
+    segments = []
+    s0 = 0.0
+    for name, length, coeffs in pieces:
+        if length <= 0.0:
+            continue
+        segments.append(Segment(name=name, s0=s0, length=float(length), coeffs=coeffs))
+        s0 += length
+    return Path(segments=tuple(segments), direction=sign)

@@ -1,0 +1,152 @@
+"""Figures of SPEC §7 (PNG). matplotlib is imported here only."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .result import Result
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw_robot(ax, model, r, color="0.3", alpha=1.0) -> None:
+    """Draw the Diamond at platform position r: base, arms, distal rods, platform."""
+    rb = model.robot
+    q = np.asarray(model.ik(r)).ravel()
+    for i, sigma in enumerate((1.0, -1.0)):
+        A = np.array([sigma * rb.e_base, 0.0])
+        B = A + rb.l1 * np.array([np.cos(q[i]), np.sin(q[i])])
+        C = np.asarray(r) + np.array([sigma * rb.e_platform, 0.0])
+        ax.plot(*np.array([A, B]).T, "-", color=color, lw=3, alpha=alpha, solid_capstyle="round")
+        ax.plot(*np.array([B, C]).T, "-", color=color, lw=1.2, alpha=alpha)
+        ax.plot(*B, "o", color=color, ms=3, alpha=alpha)
+    ax.plot([-rb.e_platform + r[0], rb.e_platform + r[0]], [r[1], r[1]], "-", color=color,
+            lw=4, alpha=alpha)
+    ax.plot([-rb.e_base, rb.e_base], [0, 0], "s", color="k", ms=5)
+
+
+def plot_path(result: Result, ax=None):
+    plt = _plt()
+    dyn = result.dynamics
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6, 6))
+    s = np.linspace(0, dyn.length, 600)
+    f = dyn.path.eval(s)
+    for k, frac in enumerate((0.0, 0.5, 1.0)):
+        draw_robot(ax, dyn.model, dyn.path.eval([frac * dyn.length])[0],
+                   color=("C0", "C2", "C3")[k], alpha=0.8)
+    ax.plot(f[:, 0], f[:, 1], "k-", lw=2, label="path")
+    joints = dyn.path.eval(dyn.path.joints)
+    ax.plot(joints[:, 0], joints[:, 1], "k|", ms=10, label="segment joints")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("Pick-and-place path with the robot at pick, middle, place")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return ax.figure
+
+
+def plot_phase_plane(result: Result, ax=None):
+    from .mpvc import mpvc
+
+    plt = _plt()
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+    dyn = result.dynamics
+    lim = dyn.problem.limits
+    c = dyn.fine
+    m = mpvc(c, lim.tau_max, lim.qd_max)
+    ax.plot(c.s, np.minimum(m.sd_tau, 10 * np.nanmax(m.sd_max)), "C3-", lw=1,
+            label=r"$\dot s^\tau_{max}$ (torque)")
+    if lim.qd_max is not None:
+        ax.plot(c.s, m.sd_vel, "C1-", lw=1, label=r"$\dot s^v_{max}$ (joint speed)")
+    ax.plot(c.s, m.sd_max, "k--", lw=0.8, label="MPVC")
+    t = np.linspace(0, result.traversal_time, 2000)
+    s, sd, _, _ = result.profile.sample(t)
+    ax.plot(s, sd, "C0-", lw=2, label=rf"solution ({result.method}, N={result.N})")
+    for sj in dyn.path.joints[1:-1]:
+        ax.axvline(sj, color="0.8", lw=0.8, zorder=0)
+    ax.set_ylim(0, 1.25 * max(np.max(sd), 1e-9))
+    ax.set_xlim(0, dyn.length)
+    ax.set_xlabel("path parameter s [m]")
+    ax.set_ylabel(r"path velocity $\dot s$ [m/s]")
+    ax.set_title(f"Phase plane: T = {result.traversal_time * 1e3:.2f} ms")
+    ax.legend(fontsize=8, loc="upper center", ncol=2)
+    ax.grid(alpha=0.3)
+    return ax.figure
+
+
+def plot_joints(result: Result, columns=None):
+    plt = _plt()
+    d = columns or result.sample()
+    lim = result.problem.limits
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    t = d["t"] * 1e3
+    for i in (1, 2):
+        ax1.plot(t, d[f"tau{i}"], label=rf"$\tau_{i}$ ({'right' if i == 1 else 'left'})")
+        ax2.plot(t, d[f"qd{i}"], label=rf"$\dot\theta_{i}$")
+    for sgn in (1, -1):
+        ax1.axhline(sgn * lim.tau_max, color="k", ls="--", lw=0.8)
+        if lim.qd_max is not None:
+            ax2.axhline(sgn * lim.qd_max, color="k", ls="--", lw=0.8)
+    ax1.set_ylabel("joint torque [N m]")
+    ax2.set_ylabel("joint speed [rad/s]")
+    ax2.set_xlabel("time [ms]")
+    ax1.set_title("Joint torques and speeds (dashed: limits)")
+    for ax in (ax1, ax2):
+        ax.legend(fontsize=8, loc="upper right")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_path_derivatives(result: Result, columns=None):
+    plt = _plt()
+    d = columns or result.sample()
+    lim = result.problem.limits
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    t = d["t"] * 1e3
+    ax1.plot(t, d["sdd"], "C0-")
+    ax2.plot(t, d["sddd"], "C2-")
+    if lim.jerk_max is not None:
+        for sgn in (1, -1):
+            ax2.axhline(sgn * lim.jerk_max, color="k", ls="--", lw=0.8)
+    ax1.set_ylabel(r"path acceleration $\ddot s$ [m/s$^2$]")
+    ax2.set_ylabel(r"path jerk $\dddot s$ [m/s$^3$]")
+    ax2.set_xlabel("time [ms]")
+    ax1.set_title(r"Path acceleration and jerk" +
+                  (" (dashed: jerk limit)" if lim.jerk_max is not None else ""))
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def save_all(result: Result, out_dir: Path, columns=None) -> list[Path]:
+    """Write path.png, phase_plane.png, joints.png and path_derivatives.png."""
+    plt = _plt()
+    figs = {
+        "path.png": plot_path(result),
+        "phase_plane.png": plot_phase_plane(result),
+        "joints.png": plot_joints(result, columns),
+        "path_derivatives.png": plot_path_derivatives(result, columns),
+    }
+    paths = []
+    for name, fig in figs.items():
+        p = Path(out_dir) / name
+        tmp = p.with_name("." + name + ".tmp.png")
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        tmp.replace(p)
+        paths.append(p)
+    return paths

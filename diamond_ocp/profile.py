@@ -1,0 +1,213 @@
+"""Time parametrisations s(t) of a solution, exact between the grid nodes.
+
+A profile maps time to (s, ṡ, s̈, s⃛); every output is the true time derivative of the one
+before it on the same trajectory, which is what makes the resampled CSV consistent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+B_FLOOR = 0.0  # m^2/s^2: solver round-off below zero in b = ṡ² is clipped to this
+
+
+@dataclass(frozen=True)
+class ConstantAccelerationProfile:
+    """b = ṡ² piecewise linear in s, so s̈ is constant on each interval (s(t) quadratic).
+
+    s: (N+1,) nodes [m]; b: (N+1,) ṡ² at the nodes [m²/s²]. On interval k,
+    a_k = (b_{k+1} − b_k)/(2Δs_k) [m/s²] and Δt_k = 2Δs_k/(√b_k + √b_{k+1}) [s].
+    s⃛ is zero inside the intervals (s̈ jumps at the nodes).
+    """
+
+    s: np.ndarray
+    b: np.ndarray
+
+    @classmethod
+    def from_nodes(cls, s, b) -> "ConstantAccelerationProfile":
+        b = np.maximum(np.asarray(b, dtype=float), B_FLOOR)
+        return cls(s=np.asarray(s, dtype=float), b=b)
+
+    @property
+    def a(self) -> np.ndarray:
+        return np.diff(self.b) / (2 * np.diff(self.s))
+
+    @property
+    def dt(self) -> np.ndarray:
+        with np.errstate(divide="ignore"):
+            return 2 * np.diff(self.s) / (np.sqrt(self.b[:-1]) + np.sqrt(self.b[1:]))
+
+    @property
+    def t(self) -> np.ndarray:
+        """Time at the nodes [s], (N+1,)."""
+        return np.concatenate([[0.0], np.cumsum(self.dt)])
+
+    @property
+    def duration(self) -> float:
+        return float(np.sum(self.dt))
+
+    def sample(self, t: np.ndarray):
+        """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
+        t = np.asarray(t, dtype=float)
+        tn = self.t
+        k = np.clip(np.searchsorted(tn, t, side="right") - 1, 0, len(self.s) - 2)
+        tau = t - tn[k]
+        v0 = np.sqrt(self.b[k])
+        a = self.a[k]
+        sd = np.maximum(v0 + a * tau, 0.0)
+        s = np.clip(self.s[k] + v0 * tau + 0.5 * a * tau**2, self.s[k], self.s[k + 1])
+        return s, sd, a, np.zeros_like(t)
+
+
+def _sinhc(z: np.ndarray) -> np.ndarray:
+    """sinh(√z)/√z for z ≥ 0 and sin(√−z)/√−z for z < 0 (entire in z), stable near 0."""
+    z = np.asarray(z, dtype=float)
+    out = np.empty_like(z)
+    small = np.abs(z) < 1e-3
+    zs = z[small]
+    out[small] = 1 + zs / 6 * (1 + zs / 20 * (1 + zs / 42))
+    zl = z[~small]
+    r = np.sqrt(np.abs(zl))
+    out[~small] = np.where(zl > 0, np.sinh(r) / np.where(r > 0, r, 1), np.sin(r) / np.where(r > 0, r, 1))
+    return out
+
+
+def _cosh(z: np.ndarray) -> np.ndarray:
+    """cosh(√z) for z ≥ 0 and cos(√−z) for z < 0."""
+    z = np.asarray(z, dtype=float)
+    r = np.sqrt(np.abs(z))
+    return np.where(z >= 0, np.cosh(r), np.cos(r))
+
+
+def _linear_motion(t, v0, a0, kappa):
+    """Exact solution of ü = a0 + κu, u(0) = 0, u̇(0) = v0: (u, u̇, ü, u⃛) at times t.
+
+    u = v0 t S(κt²) + ½ a0 t² S(κt²/4)², u̇ = v0 C(κt²) + a0 t S(κt²), with S = sinhc and
+    C = cosh of the helpers above (the hyperbolic or trigonometric solution, whichever sign
+    κ has, without the cancellation of the textbook forms as κ → 0).
+    """
+    z = kappa * t * t
+    S = _sinhc(z)
+    u = v0 * t * S + 0.5 * a0 * t * t * _sinhc(0.25 * z) ** 2
+    ud = v0 * _cosh(z) + a0 * t * S
+    udd = a0 + kappa * u
+    return u, ud, udd, kappa * ud
+
+
+@dataclass(frozen=True)
+class LinearAccelerationProfile:
+    """s̈ piecewise linear and continuous in s, so b = ṡ² is piecewise quadratic (C¹).
+
+    s, b, a: (N+1,) nodes [m], ṡ² [m²/s²], s̈ [m/s²], with b_{k+1} = b_k + Δs_k (a_k + a_{k+1})
+    (exact integration of b' = 2a). On interval k, s̈ = a_k + κ_k (s − s_k),
+    κ_k = (a_{k+1} − a_k)/Δs_k [1/s²], a linear ODE in time with closed-form solution, so the
+    profile is sampled exactly: s⃛ = κ_k ṡ is finite everywhere (and 0 where ṡ = 0).
+
+    Each interval is integrated from its end with the larger ṡ towards the other end, so an
+    end at rest (ṡ = 0, the start and the finish) is the initial condition, never a
+    tangency to be found.
+    """
+
+    s: np.ndarray
+    b: np.ndarray
+    a: np.ndarray
+    dt: np.ndarray
+
+    @classmethod
+    def from_nodes(cls, s, b, a) -> "LinearAccelerationProfile":
+        """Build from solver values: b is clipped at 0 and a is projected (least change in
+        the 2-norm) onto b_{k+1} − b_k = Δs_k (a_k + a_{k+1}), so the reconstruction is an
+        exact trajectory through every node."""
+        s = np.asarray(s, dtype=float)
+        b = np.maximum(np.asarray(b, dtype=float), B_FLOOR)
+        a = _project_accelerations(s, b, np.asarray(a, dtype=float))
+        ds = np.diff(s)
+        kappa = np.diff(a) / ds
+        forward = b[:-1] >= b[1:]
+        v0 = np.sqrt(np.where(forward, b[:-1], b[1:]))
+        a0 = np.where(forward, a[:-1], -a[1:])
+        dt = _interval_time(ds, v0, a0, kappa)
+        return cls(s=s, b=b, a=a, dt=dt)
+
+    @property
+    def kappa(self) -> np.ndarray:
+        return np.diff(self.a) / np.diff(self.s)
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.concatenate([[0.0], np.cumsum(self.dt)])
+
+    @property
+    def duration(self) -> float:
+        return float(np.sum(self.dt))
+
+    def sample(self, t: np.ndarray):
+        """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
+        t = np.asarray(t, dtype=float)
+        tn = self.t
+        k = np.clip(np.searchsorted(tn, t, side="right") - 1, 0, len(self.s) - 2)
+        tau = np.clip(t - tn[k], 0.0, self.dt[k])
+        kappa = self.kappa[k]
+        forward = self.b[k] >= self.b[k + 1]
+        ds = self.s[k + 1] - self.s[k]
+        # forward: from node k; backward: w = Δs − u from node k+1 with time reversed
+        tt = np.where(forward, tau, self.dt[k] - tau)
+        v0 = np.sqrt(np.where(forward, self.b[k], self.b[k + 1]))
+        a0 = np.where(forward, self.a[k], -self.a[k + 1])
+        w, wd, wdd, wddd = _linear_motion(tt, v0, a0, kappa)
+        u = np.where(forward, w, ds - w)
+        s = np.clip(self.s[k] + u, self.s[k], self.s[k + 1])
+        sd = np.maximum(wd, 0.0)
+        sdd = self.a[k] + kappa * (s - self.s[k])
+        return s, sd, sdd, kappa * sd
+
+
+def _interval_time(ds, v0, a0, kappa, iterations: int = 200):
+    """Time for the motion ü = a0 + κu, u(0)=0, u̇(0)=v0 to reach u = ds (vectorised).
+
+    Bisection on [0, t_hi]: u is increasing until it reaches ds (the speed there is the
+    larger end speed, > 0), t_hi is doubled until u(t_hi) ≥ ds.
+    """
+    lo = np.zeros_like(ds)
+    hi = 2 * ds / np.maximum(v0 + np.sqrt(np.maximum(v0**2 + 2 * a0 * ds, 0)), 1e-300)
+    hi = np.where(np.isfinite(hi) & (hi > 0), hi, 1.0)
+    for _ in range(200):
+        u, ud, _, _ = _linear_motion(hi, v0, a0, kappa)
+        short = (u < ds) & (ud > 0)
+        if not np.any(short):
+            break
+        hi = np.where(short, 2 * hi, hi)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        u, ud, _, _ = _linear_motion(mid, v0, a0, kappa)
+        below = (u < ds) & (ud > 0)
+        lo = np.where(below, mid, lo)
+        hi = np.where(below, hi, mid)
+        if np.all(hi - lo <= 4 * np.spacing(hi)):
+            break
+    return 0.5 * (lo + hi)
+
+
+def _project_accelerations(s, b, a):
+    """Least change of a (2-norm) such that Δs_k (a_k + a_{k+1}) = b_{k+1} − b_k exactly."""
+    ds = np.diff(s)
+    d = np.diff(b) / ds
+    r = a[:-1] + a[1:] - d           # residual of M a = d, M = [1 1] bidiagonal
+    # solve (M Mᵀ) y = r, M Mᵀ tridiagonal with 2 on the diagonal and 1 beside it
+    n = len(r)
+    diag = np.full(n, 2.0)
+    rhs = r.copy()
+    for i in range(1, n):  # Thomas algorithm
+        w = 1.0 / diag[i - 1]
+        diag[i] -= w
+        rhs[i] -= w * rhs[i - 1]
+    y = np.empty(n)
+    y[-1] = rhs[-1] / diag[-1]
+    for i in range(n - 2, -1, -1):
+        y[i] = (rhs[i] - y[i + 1]) / diag[i]
+    corr = np.zeros(len(a))
+    corr[:-1] += y
+    corr[1:] += y
+    return a - corr

@@ -1,0 +1,128 @@
+"""The one result object of a solve, resampled on demand (SPEC §7–8)."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+COLUMNS = ("t", "s", "sd", "sdd", "sddd", "x", "y", "vx", "vy", "ax", "ay",
+           "q1", "q2", "qd1", "qd2", "qdd1", "qdd2", "tau1", "tau2")
+
+
+class Status(str, enum.Enum):
+    OPTIMAL = "optimal"              # solver converged to its tolerance
+    ACCEPTABLE = "acceptable"        # converged to Ipopt's looser "acceptable" level
+    INFEASIBLE = "infeasible"        # no trajectory keeps the limits
+    MAX_ITER = "max_iter"            # iteration limit reached
+    FAILED = "failed"                # any other solver failure
+
+    @property
+    def ok(self) -> bool:
+        return self in (Status.OPTIMAL, Status.ACCEPTABLE)
+
+
+@dataclass(frozen=True, eq=False)
+class Result:
+    """A planned trajectory (or a failed attempt, with ``status`` saying why).
+
+    traversal_time [s], solve_time [s] (wall time of the solve, construction included),
+    profile: the time parametrisation s(t) (see profile.py), dynamics: the model along the
+    path, used to resample every column of SPEC §7.
+    """
+
+    method: str
+    N: int
+    status: Status
+    traversal_time: float
+    solve_time: float
+    profile: Any
+    dynamics: Any
+    message: str = ""
+    iterations: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def problem(self):
+        return self.dynamics.problem
+
+    def sample(self, rate: float | None = None) -> dict[str, np.ndarray]:
+        """The columns of trajectory.csv at ``rate`` Hz (default output.sample_rate).
+
+        Rows at t = k/rate for k/rate < T, then a last row at t = T exactly.
+        """
+        rate = float(rate or self.problem.output.sample_rate)
+        if not rate > 0:
+            raise ValueError(f"rate = {rate!r}: must be positive")
+        T = self.traversal_time
+        t = np.arange(int(np.ceil(T * rate)) + 1) / rate
+        t = np.concatenate([t[t < T], [T]])
+        return self.sample_at(t)
+
+    def sample_at(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        s, sd, sdd, sddd = self.profile.sample(t)
+        c = self.dynamics.at(s)
+        v = c.f_s * sd[:, None]
+        a = c.f_s * sdd[:, None] + c.f_ss * (sd**2)[:, None]
+        qd = c.q_s * sd[:, None]
+        qdd = c.q_s * sdd[:, None] + c.q_ss * (sd**2)[:, None]
+        tau = c.torque(sdd, sd**2)
+        cols = {"t": t, "s": s, "sd": sd, "sdd": sdd, "sddd": sddd,
+                "x": c.f[:, 0], "y": c.f[:, 1], "vx": v[:, 0], "vy": v[:, 1],
+                "ax": a[:, 0], "ay": a[:, 1], "q1": c.q[:, 0], "q2": c.q[:, 1],
+                "qd1": qd[:, 0], "qd2": qd[:, 1], "qdd1": qdd[:, 0], "qdd2": qdd[:, 1],
+                "tau1": tau[:, 0], "tau2": tau[:, 1]}
+        return {k: cols[k] for k in COLUMNS}
+
+    @cached_property
+    def _peaks(self) -> dict[str, float | None]:
+        d = self.sample()
+        lim = self.problem.limits
+        tau = max(np.max(np.abs(d["tau1"])), np.max(np.abs(d["tau2"])))
+        qd = max(np.max(np.abs(d["qd1"])), np.max(np.abs(d["qd2"])))
+        jerk = np.max(np.abs(d["sddd"]))
+        return {
+            "peak_torque": float(tau),
+            "peak_velocity": float(qd),
+            "peak_jerk": float(jerk),
+            "peak_torque_ratio": float(tau / lim.tau_max),
+            "peak_velocity_ratio": float(qd / lim.qd_max) if lim.qd_max else None,
+            "peak_jerk_ratio": float(jerk / lim.jerk_max) if lim.jerk_max else None,
+        }
+
+    @property
+    def peak_torque_ratio(self) -> float:
+        """max |τ_i| / tau_max on the resampled trajectory."""
+        return self._peaks["peak_torque_ratio"]
+
+    @property
+    def peak_velocity_ratio(self) -> float | None:
+        """max |θ̇_i| / qd_max on the resampled trajectory (None without qd_max)."""
+        return self._peaks["peak_velocity_ratio"]
+
+    @property
+    def peak_jerk_ratio(self) -> float | None:
+        """max |s⃛| / jerk_max on the resampled trajectory (None without jerk_max)."""
+        return self._peaks["peak_jerk_ratio"]
+
+    def summary(self) -> dict[str, Any]:
+        """The content of summary.json (SPEC §7)."""
+        out = {
+            "method": self.method,
+            "N": self.N,
+            "traversal_time": self.traversal_time,
+            "solve_time": self.solve_time,
+            "status": self.status.value,
+            "message": self.message,
+            "iterations": self.iterations,
+        }
+        if self.status.ok:
+            out.update(self._peaks)
+        else:
+            out.update(peak_torque_ratio=None, peak_velocity_ratio=None, peak_jerk_ratio=None)
+        out["path_length"] = self.dynamics.length
+        out["config"] = self.problem.to_dict()
+        return out
