@@ -101,13 +101,12 @@ class LinearAccelerationProfile:
     """s̈ piecewise linear and continuous in s, so b = ṡ² is piecewise quadratic (C¹).
 
     s, b, a: (N+1,) nodes [m], ṡ² [m²/s²], s̈ [m/s²], with b_{k+1} = b_k + Δs_k (a_k + a_{k+1})
-    (exact integration of b' = 2a). On interval k, s̈ = a_k + κ_k (s − s_k),
-    κ_k = (a_{k+1} − a_k)/Δs_k [1/s²], a linear ODE in time with closed-form solution, so the
-    profile is sampled exactly: s⃛ = κ_k ṡ is finite everywhere (and 0 where ṡ = 0).
+    (exact integration of b' = 2a); dt: (N,) interval durations [s]. On interval k,
+    s̈ = a_k + κ_k (s − s_k), κ_k = (a_{k+1} − a_k)/Δs_k [1/s²]: a linear ODE in time with a
+    closed-form solution, so the profile is sampled exactly, and s⃛ = κ_k ṡ.
 
-    Each interval is integrated from its end with the larger ṡ towards the other end, so an
-    end at rest (ṡ = 0, the start and the finish) is the initial condition, never a
-    tangency to be found.
+    Each interval is integrated from its end with the larger ṡ towards the other, so an end
+    at rest is an initial condition, never a tangency to be found.
     """
 
     s: np.ndarray
@@ -118,8 +117,8 @@ class LinearAccelerationProfile:
     @classmethod
     def from_nodes(cls, s, b, a) -> "LinearAccelerationProfile":
         """Build from solver values: b is clipped at 0 and a is projected (least change in
-        the 2-norm) onto b_{k+1} − b_k = Δs_k (a_k + a_{k+1}), so the reconstruction is an
-        exact trajectory through every node."""
+        the 2-norm) onto b_{k+1} − b_k = Δs_k (a_k + a_{k+1}), so the reconstruction passes
+        exactly through every node."""
         s = np.asarray(s, dtype=float)
         b = np.maximum(np.asarray(b, dtype=float), B_FLOOR)
         a = _project_accelerations(s, b, np.asarray(a, dtype=float))
@@ -156,7 +155,7 @@ class LinearAccelerationProfile:
         tt = np.where(forward, tau, self.dt[k] - tau)
         v0 = np.sqrt(np.where(forward, self.b[k], self.b[k + 1]))
         a0 = np.where(forward, self.a[k], -self.a[k + 1])
-        w, wd, wdd, wddd = _linear_motion(tt, v0, a0, kappa)
+        w, wd, _, _ = _linear_motion(tt, v0, a0, kappa)
         u = np.where(forward, w, ds - w)
         s = np.clip(self.s[k] + u, self.s[k], self.s[k + 1])
         sd = np.maximum(wd, 0.0)
@@ -211,3 +210,54 @@ def _project_accelerations(s, b, a):
     corr[:-1] += y
     corr[1:] += y
     return a - corr
+
+
+@dataclass(frozen=True)
+class ConstantJerkProfile:
+    """s⃛ constant on each interval: s(t) is a cubic between the nodes (jerk transcription).
+
+    s, v, a: (N+1,) nodes [m], ṡ [m/s], s̈ [m/s²]; h: (N,) interval durations [s]. On
+    interval k, s⃛ = j_k = (a_{k+1} − a_k)/h_k and, with τ = t − t_k,
+    s = s_k + v_k τ + a_k τ²/2 + j_k τ³/6. The nodes are consistent to the solver's
+    tolerance (v_{k+1} = v_k + (a_k + a_{k+1}) h_k/2 and the s relation); s is clipped to
+    the interval so that the sampled path never leaves it.
+    """
+
+    s: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    h: np.ndarray
+
+    @property
+    def b(self) -> np.ndarray:
+        return self.v**2
+
+    @property
+    def jerk(self) -> np.ndarray:
+        return np.diff(self.a) / self.h
+
+    @property
+    def dt(self) -> np.ndarray:
+        return self.h
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.concatenate([[0.0], np.cumsum(self.h)])
+
+    @property
+    def duration(self) -> float:
+        return float(np.sum(self.h))
+
+    def sample(self, t: np.ndarray):
+        """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
+        t = np.asarray(t, dtype=float)
+        tn = self.t
+        k = np.clip(np.searchsorted(tn, t, side="right") - 1, 0, len(self.s) - 2)
+        tau = np.clip(t - tn[k], 0.0, self.h[k])
+        j = self.jerk[k]
+        v0, a0 = self.v[k], self.a[k]
+        s = np.clip(self.s[k] + v0 * tau + a0 * tau**2 / 2 + j * tau**3 / 6,
+                    self.s[k], self.s[k + 1])
+        sd = np.maximum(v0 + a0 * tau + j * tau**2 / 2, 0.0)
+        sdd = a0 + j * tau
+        return s, sd, sdd, j

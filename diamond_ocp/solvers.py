@@ -31,19 +31,28 @@ _STATUS = {
 _solver_cache: dict = {}
 
 
-def _convex_solver(N: int, max_iter: int):
-    """The built Ipopt solver of the convex NLP for N intervals (cached per N, max_iter)."""
-    key = ("convex", N, max_iter)
+def _ipopt(name: str, nlp: dict, max_iter: int):
+    import casadi as ca
+
+    opts = {"ipopt." + k: v for k, v in IPOPT_OPTIONS.items()}
+    opts["ipopt.max_iter"] = max_iter
+    opts["print_time"] = False
+    return ca.nlpsol(name, "ipopt", nlp, opts)
+
+
+def _cached(kind: str, N: int, max_iter: int):
+    """The built NLP and its Ipopt solver, cached per (kind, N, max_iter)."""
+    key = (kind, N, max_iter)
     if key not in _solver_cache:
-        import casadi as ca
+        if kind == "convex":
+            from .transcription import build_nlp
 
-        from .transcription import build_convex_nlp
+            nlp = build_nlp(N)
+        else:
+            from .jerk_transcription import build_jerk_nlp
 
-        nlp = build_convex_nlp(N)
-        opts = {"ipopt." + k: v for k, v in IPOPT_OPTIONS.items()}
-        opts["ipopt.max_iter"] = max_iter
-        opts["print_time"] = False
-        _solver_cache[key] = (nlp, ca.nlpsol("convex", "ipopt", nlp.nlp, opts))
+            nlp = build_jerk_nlp(N)
+        _solver_cache[key] = (nlp, _ipopt(kind, nlp.nlp, max_iter))
     return _solver_cache[key]
 
 
@@ -54,38 +63,98 @@ def _initial_b(dyn, grid: np.ndarray) -> np.ndarray:
     lim = dyn.problem.limits
     m = mpvc(dyn.at(grid), lim.tau_max, lim.qd_max)
     b = np.minimum(m.sd_max**2, 1e3)
-    L = grid[-1]
-    taper = np.sin(np.pi * grid / L) ** 2
-    return 0.25 * np.min(b[1:-1]) * taper + 1e-3 * taper
+    taper = np.sin(np.pi * grid / grid[-1]) ** 2
+    return (0.25 * np.min(b[1:-1]) + 1e-3) * taper
+
+
+def _call(solver, data):
+    sol = solver(x0=data.x0, p=data.p, lbx=data.lbx, ubx=data.ubx, lbg=data.lbg,
+                 ubg=data.ubg)
+    stats = solver.stats()
+    status = _STATUS.get(stats["return_status"], Status.FAILED)
+    return status, np.asarray(sol["x"]).ravel(), stats, float(sol["f"])
+
+
+def _finish(method, N, status, profile, stats, t0, dyn, **info) -> Result:
+    T = profile.duration if status.ok else float("nan")
+    result = Result(method=method, N=N, status=status, traversal_time=T,
+                    solve_time=time.perf_counter() - t0, profile=profile, dynamics=dyn,
+                    message=stats["return_status"], iterations=int(stats["iter_count"]),
+                    info=info)
+    _raise_on_failure(result)
+    return result
+
+
+def nlp_grid(dyn, N: int) -> np.ndarray:
+    from .coefficients import make_grid
+
+    return make_grid(dyn.path, N)
 
 
 def solve_convex(problem: Problem, N: int, dyn=None) -> Result:
-    from .coefficients import PathDynamics, make_grid
+    """Time-optimal trajectory under torque and joint-speed limits (convex NLP)."""
+    from .coefficients import PathDynamics
     from .profile import LinearAccelerationProfile
-    from .transcription import convex_data
+    from .transcription import guess_from_nodes, nlp_data
 
     t0 = time.perf_counter()
     dyn = dyn or PathDynamics(problem)
     _check_static(dyn)
-    grid = make_grid(dyn.path, N)
-    nlp, solver = _convex_solver(N, problem.solver.max_iter)
-    data = convex_data(nlp, dyn, grid, _initial_b(dyn, grid))
-    sol = solver(x0=data.x0, p=data.p, lbx=data.lbx, ubx=data.ubx, lbg=data.lbg,
-                 ubg=data.ubg)
-    stats = solver.stats()
-    solve_time = time.perf_counter() - t0
-    status = _STATUS.get(stats["return_status"], Status.FAILED)
-    b, a, _, _ = nlp.split(np.asarray(sol["x"]).ravel())
+    grid = nlp_grid(dyn, N)
+    nlp, solver = _cached("convex", N, problem.solver.max_iter)
+    data = nlp_data(nlp, dyn, grid, guess_from_nodes(grid, _initial_b(dyn, grid)))
+    status, x, stats, f = _call(solver, data)
+    b, a, _, _ = nlp.split(x)
     b = b.copy()
     b[[0, -1]] = 0.0  # rest to rest (Ipopt returns its bound to ~1e-17)
     profile = LinearAccelerationProfile.from_nodes(grid, b, a)
-    T = profile.duration if status.ok else float("nan")
-    result = Result(method="convex", N=N, status=status, traversal_time=T,
-                    solve_time=solve_time, profile=profile, dynamics=dyn,
-                    message=stats["return_status"], iterations=int(stats["iter_count"]),
-                    info={"objective": float(sol["f"])})
-    _raise_on_failure(result)
-    return result
+    return _finish("convex", N, status, profile, stats, t0, dyn, objective=f)
+
+
+def time_grid(profile, N: int):
+    """N+1 nodes equally spaced in time along a profile: (s_k, t_k).
+
+    The jerk transcription resolves time, not length: near rest a grid uniform in s puts
+    tens of milliseconds into one interval. The convex solution's timing is close enough
+    to the jerk-limited one to place the nodes.
+    """
+    t = np.linspace(0.0, profile.duration, N + 1)
+    s = profile.sample(t)[0]
+    s[0], s[-1] = profile.s[0], profile.s[-1]
+    return np.maximum.accumulate(s), t
+
+
+def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
+    """Time-optimal trajectory with the path-jerk limit as well (sequential scheme).
+
+    1. the convex problem on the usual grid; 2. a new grid of N intervals equally spaced in
+    the convex solution's time; 3. the jerk NLP (jerk_transcription.py) on it, started from
+    the convex solution sampled at the new nodes.
+    """
+    from .coefficients import PathDynamics
+    from .jerk_transcription import jerk_data
+    from .profile import ConstantJerkProfile
+
+    t0 = time.perf_counter()
+    if problem.limits.jerk_max is None:
+        from .errors import ConfigError
+
+        raise ConfigError("solver.method = 'jerk': needs limits.jerk_max")
+    dyn = dyn or PathDynamics(problem)
+    convex = solve_convex(problem, N, dyn)
+    grid, t_guess = time_grid(convex.profile, N)
+    _, sd, sdd, _ = convex.profile.sample(t_guess)
+    nlp, solver = _cached("jerk", N, problem.solver.max_iter)
+    data = jerk_data(nlp, dyn, grid, sd**2, sdd, np.diff(t_guess))
+    status, x, stats, f = _call(solver, data)
+    _, a, c, h = nlp.split(x)
+    c = np.maximum(c, 0.0)
+    c[[0, -1]] = 0.0
+    a = a.copy()
+    a[[0, -1]] = 0.0
+    profile = ConstantJerkProfile(s=grid, v=c, a=a, h=h)
+    return _finish("jerk", N, status, profile, stats, t0, dyn, objective=f,
+                   convex_time=convex.traversal_time, convex_iterations=convex.iterations)
 
 
 def _check_static(dyn) -> None:
@@ -130,8 +199,6 @@ def solve(problem: Problem, method: str | None = None, N: int | None = None) -> 
     if method == "convex":
         return solve_convex(problem, N)
     if method == "jerk":
-        from .jerk import solve_jerk
-
         return solve_jerk(problem, N)
     from .phase_plane import solve_phase_plane
 

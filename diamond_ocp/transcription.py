@@ -2,24 +2,25 @@
 
 Grid s_0 < … < s_N, Δs_k = s_{k+1} − s_k. Unknowns at the nodes: b_k = ṡ² ≥ 0 and a_k = s̈.
 The path acceleration is piecewise linear and continuous in s, so b is piecewise quadratic
-and C¹ (a second-order variant of Verscheure's piecewise-constant a, whose time error is
-first order in Δs: 0.45 % at N = 200 on the battery task, against 0.2 % required):
+and C¹ — a second-order variant of Verscheure's piecewise-constant a, whose time error is
+first order in Δs (0.45 % at N = 200 on the battery task, where 0.2 % is required):
 
     b_{k+1} = b_k + Δs_k (a_k + a_{k+1})              (b' = 2a integrated exactly)
     b_{k+½} = b_k + Δs_k (3a_k + a_{k+1})/4,  a_{k+½} = (a_k + a_{k+1})/2
 
-Limits are imposed at every node and at every midpoint, with the coefficients evaluated
-there and the exact b, a of the trajectory (profile.LinearAccelerationProfile):
+Limits are imposed at every node and midpoint, with the coefficients evaluated there and the
+exact b, a of the trajectory (profile.LinearAccelerationProfile):
 
     −τ_max ≤ a2_i a + a1_i b + a0_i ≤ τ_max          (eq. 4–5)
     q'_i² b ≤ q̇_max²                                  (eq. 11; a bound on b_k at the nodes)
 
-Objective: the traversal time of the two half intervals with b taken linear on each,
+Objective: the time of the two half intervals with b taken linear on each,
 T ≈ Σ_k Δs_k/(c_k + c_{k+½}) + Δs_k/(c_{k+½} + c_{k+1}), with auxiliaries c ≥ 0, c² ≤ b in
-place of √b, which has no derivative at b = 0. At the optimum c = √b. The set is convex
-(linear constraints, convex cones c² ≤ b) and every function is smooth where Ipopt
-evaluates it. The time reported to the user is not this estimate but the exact duration of
-the reconstructed trajectory.
+place of √b (no derivative at b = 0); at the optimum c = √b. The problem is convex
+(linear constraints, cones c² ≤ b, convex objective) and every function is smooth where
+Ipopt evaluates it. The time reported to the user is not this estimate but the exact
+duration of the reconstructed trajectory. (The jerk-limited, non-convex variant is in
+jerk_transcription.py.)
 
 The coefficients are NLP parameters, so one built solver serves every robot, path and
 limit with the same N.
@@ -36,15 +37,11 @@ from .coefficients import Coefficients, PathDynamics
 
 
 @dataclass(frozen=True)
-class ConvexNLP:
+class TimeOptimalNLP:
     """The symbolic NLP for N intervals and the layout of its x, g and p vectors."""
 
     N: int
     nlp: dict
-
-    @property
-    def n_x(self) -> int:
-        return 4 * self.N + 3
 
     def split(self, x: np.ndarray):
         """(b, a, c, c_mid) from the stacked decision vector."""
@@ -52,7 +49,7 @@ class ConvexNLP:
         return x[: N + 1], x[N + 1: 2 * N + 2], x[2 * N + 2: 3 * N + 3], x[3 * N + 3:]
 
 
-def build_convex_nlp(N: int) -> ConvexNLP:
+def build_nlp(N: int) -> TimeOptimalNLP:
     b = ca.SX.sym("b", N + 1)
     a = ca.SX.sym("a", N + 1)
     c = ca.SX.sym("c", N + 1)
@@ -62,21 +59,22 @@ def build_convex_nlp(N: int) -> ConvexNLP:
     mid = [ca.SX.sym(n + "_mid", N, 2) for n in ("A2", "A1", "A0", "QS2")]
     bm = b[:-1] + ds * (3 * a[:-1] + a[1:]) / 4
     am = (a[:-1] + a[1:]) / 2
-    g = [b[1:] - b[:-1] - ds * (a[:-1] + a[1:])]
+    link = b[1:] - b[:-1] - ds * (a[:-1] + a[1:])
+    dt = ds / (c[:-1] + cm) + ds / (cm + c[1:])
+    g = [link]
     for i in range(2):
         g.append(node[0][:, i] * a + node[1][:, i] * b + node[2][:, i])
         g.append(mid[0][:, i] * am + mid[1][:, i] * bm + mid[2][:, i])
     for i in range(2):
         g.append(mid[3][:, i] * bm)
     g += [c**2 - b, cm**2 - bm]
-    T = ca.sum1(ds / (c[:-1] + cm) + ds / (cm + c[1:]))
     p = ca.vertcat(ds, *[ca.vec(m) for m in node + mid])
-    nlp = {"x": ca.vertcat(b, a, c, cm), "p": p, "f": T, "g": ca.vertcat(*g)}
-    return ConvexNLP(N=N, nlp=nlp)
+    nlp = {"x": ca.vertcat(b, a, c, cm), "p": p, "f": ca.sum1(dt), "g": ca.vertcat(*g)}
+    return TimeOptimalNLP(N=N, nlp=nlp)
 
 
 @dataclass(frozen=True)
-class ConvexData:
+class NLPData:
     """Numbers for one solve: parameters, bounds and an initial guess."""
 
     grid: np.ndarray   # (N+1,) m
@@ -90,9 +88,18 @@ class ConvexData:
     mids: Coefficients
 
 
-def convex_data(nlp: ConvexNLP, dyn: PathDynamics, grid: np.ndarray,
-                b_guess: np.ndarray) -> ConvexData:
-    """Parameters, bounds and initial guess of the convex NLP for one problem."""
+def velocity_bound(c: Coefficients, qd_max: float | None) -> np.ndarray:
+    """b ≤ q̇_max² / max_i q'_i² at the given points [m²/s²] (inf without a limit)."""
+    if qd_max is None:
+        return np.full(len(c.s), np.inf)
+    qs2 = np.max(c.q_s**2, axis=1)
+    with np.errstate(divide="ignore"):
+        return np.where(qs2 > 0, qd_max**2 / qs2, np.inf)
+
+
+def nlp_data(nlp: TimeOptimalNLP, dyn: PathDynamics, grid: np.ndarray,
+             x_guess: np.ndarray) -> NLPData:
+    """Parameters, bounds and initial guess of the NLP for one problem."""
     limits = dyn.problem.limits
     N = nlp.N
     ds = np.diff(grid)
@@ -103,22 +110,24 @@ def convex_data(nlp: ConvexNLP, dyn: PathDynamics, grid: np.ndarray,
                         (mids.q_s**2).ravel("F")])
     inf = np.inf
     qd2 = limits.qd_max**2 if limits.qd_max is not None else inf
-    qs2 = np.max(nodes.q_s**2, axis=1)
-    with np.errstate(divide="ignore"):
-        ub_b = np.where(qs2 > 0, qd2 / qs2, inf)
+    ub_b = velocity_bound(nodes, limits.qd_max)
     ub_b[[0, -1]] = 0.0  # rest to rest
     lbx = np.concatenate([np.zeros(N + 1), np.full(N + 1, -inf), np.zeros(2 * N + 1)])
     ubx = np.concatenate([ub_b, np.full(N + 1, inf), np.sqrt(ub_b), np.full(N, inf)])
     tm = limits.tau_max
     n_tau = 2 * (2 * N + 1)
-    lbg = np.concatenate([np.zeros(N), np.full(n_tau, -tm), np.full(2 * N, -inf),
-                          np.full(2 * N + 1, -inf)])
-    ubg = np.concatenate([np.zeros(N), np.full(n_tau, tm), np.full(2 * N, qd2),
-                          np.zeros(2 * N + 1)])
-    # reorder the torque rows to the order of build_convex_nlp: node1, mid1, node2, mid2
-    b0 = np.clip(b_guess, 0.0, ub_b)
-    a0 = np.gradient(b0, grid) / 2
-    bm0 = np.maximum(b0[:-1] + ds * (3 * a0[:-1] + a0[1:]) / 4, 0.0)
-    x0 = np.concatenate([b0, a0, np.sqrt(b0), np.sqrt(bm0)])
-    return ConvexData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0,
-                      nodes=nodes, mids=mids)
+    lbg = [np.zeros(N), np.full(n_tau, -tm), np.full(2 * N, -inf), np.full(2 * N + 1, -inf)]
+    ubg = [np.zeros(N), np.full(n_tau, tm), np.full(2 * N, qd2), np.zeros(2 * N + 1)]
+    x0 = np.clip(x_guess, lbx, ubx)
+    return NLPData(grid=grid, p=np.asarray(p), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg),
+                   ubg=np.concatenate(ubg), x0=x0, nodes=nodes, mids=mids)
+
+
+def guess_from_nodes(grid: np.ndarray, b: np.ndarray, a: np.ndarray | None = None):
+    """An initial decision vector (b, a, c, c_mid) from node values of b (and a)."""
+    b = np.maximum(b, 0.0)
+    if a is None:
+        a = np.gradient(b, grid) / 2
+    ds = np.diff(grid)
+    bm = np.maximum(b[:-1] + ds * (3 * a[:-1] + a[1:]) / 4, 0.0)
+    return np.concatenate([b, a, np.sqrt(b), np.sqrt(bm)])

@@ -1,0 +1,109 @@
+"""Jerk-limited transcription on the path grid. Builds, never solves.
+
+The convex transcription (transcription.py) keeps s̈ linear in s. With a jerk limit that
+shape is a poor one: along a jerk-limited arc da/ds = ±J/ṡ, which is singular at rest
+(s̈ ∝ s^{1/3} after a start from rest), and with s̈ linear in s the jerk κ·ṡ varies across
+every interval, so a bound on its largest value wastes the rest. Here the same b = ṡ², a = s̈
+node unknowns on the same grid carry a piecewise-constant jerk in time instead: on
+interval k, of duration h_k (an unknown), s⃛ = (a_{k+1} − a_k)/h_k and the exact kinematics
+of a cubic s(t) link the nodes, with c_k = ṡ_k = √b_k:
+
+    c_{k+1} − c_k = (a_k + a_{k+1}) h_k / 2                      (ṡ at the end)
+    Δs_k = (c_k + c_{k+1}) h_k / 2 − (a_{k+1} − a_k) h_k² / 12     (s at the end)
+    c_k² = b_k
+
+(together they give b_{k+1} − b_k = Δs_k (a_k + a_{k+1}) + (a_{k+1}² − a_k²) h_k²/12: the convex
+relation plus a correction of the order of the jerk). The limits of the convex problem stay
+as they are — torque linear in (a, b) at the nodes, joint speed as a bound on b — and the
+jerk limit is linear too: −J h_k ≤ a_{k+1} − a_k ≤ J h_k. Rest to rest with s̈ = 0 at both
+ends: b_0 = b_N = 0, a_0 = a_N = 0; a start from rest is just an interval with c_0 = 0, no
+degenerate case. The objective is T = Σ h_k, exact. The problem is non-convex through the
+kinematic equalities; it is started from the convex solution on the same grid
+(sequential scheme: convex solve, then this NLP warm-started from it).
+
+Between the nodes the torque is that of the cubic s(t): it is checked on the resampled
+trajectory, and the jerk bound keeps its excursion between nodes second order in h_k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .coefficients import PathDynamics
+from .transcription import velocity_bound
+
+H_FLOOR = 1e-7  # s: lower bound of an interval duration, keeps s⃛ = Δa/h finite
+
+
+@dataclass(frozen=True)
+class JerkNLP:
+    """Symbolic jerk NLP for N intervals; x = (b, a, c, h)."""
+
+    N: int
+    nlp: dict
+
+    def split(self, x: np.ndarray):
+        N = self.N
+        return x[: N + 1], x[N + 1: 2 * N + 2], x[2 * N + 2: 3 * N + 3], x[3 * N + 3:]
+
+
+def build_jerk_nlp(N: int) -> JerkNLP:
+    b = ca.SX.sym("b", N + 1)
+    a = ca.SX.sym("a", N + 1)
+    c = ca.SX.sym("c", N + 1)
+    h = ca.SX.sym("h", N)
+    ds = ca.SX.sym("ds", N)
+    J = ca.SX.sym("J")
+    A2, A1, A0 = (ca.SX.sym(n, N + 1, 2) for n in ("A2", "A1", "A0"))
+    da = a[1:] - a[:-1]
+    g = [
+        c[1:] - c[:-1] - (a[:-1] + a[1:]) * h / 2,
+        (c[:-1] + c[1:]) * h / 2 - da * h**2 / 12 - ds,
+        c**2 - b,
+    ]
+    for i in range(2):
+        g.append(A2[:, i] * a + A1[:, i] * b + A0[:, i])
+    g += [da - J * h, da + J * h]
+    p = ca.vertcat(ds, J, ca.vec(A2), ca.vec(A1), ca.vec(A0))
+    nlp = {"x": ca.vertcat(b, a, c, h), "p": p, "f": ca.sum1(h), "g": ca.vertcat(*g)}
+    return JerkNLP(N=N, nlp=nlp)
+
+
+@dataclass(frozen=True)
+class JerkData:
+    grid: np.ndarray
+    p: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    x0: np.ndarray
+
+
+def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0) -> JerkData:
+    """Parameters, bounds and initial guess (node values b0, a0 and durations h0)."""
+    lim = dyn.problem.limits
+    N = nlp.N
+    ds = np.diff(grid)
+    nodes = dyn.at(grid)
+    p = np.concatenate([ds, [lim.jerk_max], nodes.a2.ravel("F"), nodes.a1.ravel("F"),
+                        nodes.a0.ravel("F")])
+    inf = np.inf
+    ub_b = velocity_bound(nodes, lim.qd_max)
+    ub_b[[0, -1]] = 0.0
+    lb_a = np.full(N + 1, -inf)
+    ub_a = np.full(N + 1, inf)
+    lb_a[[0, -1]] = ub_a[[0, -1]] = 0.0
+    lbx = np.concatenate([np.zeros(N + 1), lb_a, np.zeros(N + 1), np.full(N, H_FLOOR)])
+    ubx = np.concatenate([ub_b, ub_a, np.sqrt(ub_b), np.full(N, inf)])
+    tm = lim.tau_max
+    lbg = np.concatenate([np.zeros(3 * N + 1), np.full(2 * (N + 1), -tm), np.full(N, -inf),
+                          np.zeros(N)])
+    ubg = np.concatenate([np.zeros(3 * N + 1), np.full(2 * (N + 1), tm), np.zeros(N),
+                          np.full(N, inf)])
+    b0 = np.maximum(b0, 0.0)
+    x0 = np.clip(np.concatenate([b0, a0, np.sqrt(b0), h0]), lbx, ubx)
+    return JerkData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0)
