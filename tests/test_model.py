@@ -1,0 +1,138 @@
+"""The Diamond model (SPEC §1–2): kinematics, hybrid dynamics, path coefficients."""
+
+import numpy as np
+import pytest
+
+from diamond_ocp.coefficients import PathDynamics
+from diamond_ocp.model import SIGMA, DiamondModel
+
+from .conftest import variants
+
+RNG = np.random.default_rng(20261213)
+
+
+def workspace_points(model, n=300):
+    """Random platform positions well inside the reachable, non-singular workspace."""
+    pts = []
+    while len(pts) < n:
+        r = np.array([RNG.uniform(-0.35, 0.35), RNG.uniform(-0.85, -0.45)])
+        m = np.asarray(model.conditioning(r)).ravel()
+        if m[0] > 0.05 and m[1] > 0.05 and abs(m[2]) > 0.1:
+            pts.append(r)
+    return np.array(pts)
+
+
+@pytest.fixture(scope="module")
+def model(battery):
+    return DiamondModel(battery.robot)
+
+
+def test_fk_of_ik_is_identity(model):
+    for r in workspace_points(model):
+        q = np.asarray(model.ik(r)).ravel()
+        np.testing.assert_allclose(model.fk(q), r, atol=1e-12)
+
+
+def test_elbows_out_and_geometry(model, battery):
+    rb = battery.robot
+    for r in workspace_points(model, 50):
+        q = np.asarray(model.ik(r)).ravel()
+        for i, sigma in enumerate(SIGMA):
+            A = np.array([sigma * rb.e_base, 0.0])
+            B = A + rb.l1 * np.array([np.cos(q[i]), np.sin(q[i])])
+            C = r + np.array([sigma * rb.e_platform, 0.0])
+            assert abs(np.linalg.norm(C - B) - rb.l2) < 1e-12  # distal length
+            cross = (C - A)[0] * (B - A)[1] - (C - A)[1] * (B - A)[0]
+            assert np.sign(cross) == sigma  # SPEC §1 working mode
+
+
+def test_jacobian_against_finite_differences(model):
+    h = 1e-6  # central differences, error ~ h^2 |q'''| ~ 1e-11
+    for r in workspace_points(model, 40):
+        J = np.asarray(model.jacobian(r))
+        fd = np.column_stack([
+            (np.asarray(model.ik(r + h * e)).ravel() - np.asarray(model.ik(r - h * e)).ravel())
+            / (2 * h) for e in np.eye(2)])
+        np.testing.assert_allclose(J, fd, atol=1e-7 * np.max(np.abs(J)))
+
+
+def test_joint_angles_continuous_through_pi(battery):
+    """The left arm pointing left passes theta = -pi: no jump of 2 pi."""
+    model = DiamondModel(battery.robot)
+    x = np.linspace(-0.2, 0.2, 4001)
+    q = np.array([np.asarray(model.ik([xi, -0.52])).ravel() for xi in x])
+    assert q[:, 1].min() < -np.pi < q[:, 1].max()
+    assert np.max(np.abs(np.diff(q, axis=0))) < 1e-3  # step 1e-4 m times |J| < 10 rad/m
+
+
+def _trajectory(t):
+    """A smooth platform motion inside the workspace: r(t), v(t), a(t)."""
+    w = np.array([7.0, 11.0])
+    r = np.array([0.12 * np.sin(w[0] * t), -0.66 + 0.07 * np.cos(w[1] * t)])
+    v = np.array([0.12 * w[0] * np.cos(w[0] * t), -0.07 * w[1] * np.sin(w[1] * t)])
+    a = np.array([-0.12 * w[0] ** 2 * np.sin(w[0] * t), -0.07 * w[1] ** 2 * np.cos(w[1] * t)])
+    return r, v, a
+
+
+@pytest.mark.parametrize("g", [9.81, 0.0])
+def test_energy_balance(battery, g):
+    """tau . qdot = dE/dt, with E from the point masses of SPEC §2 (model.energy)."""
+    model = DiamondModel(battery.replace(robot={"g": g}).robot)
+    h = 1e-5  # central difference of E: error ~ h^2 E''' ~ 1e-9 W
+    worst = 0.0
+    for t in np.linspace(0, 1.0, 60):
+        r, v, a = _trajectory(t)
+        tau = np.asarray(model.inverse_dynamics(r, v, a)).ravel()
+        qd = np.asarray(model.jacobian(r)) @ v
+        power = tau @ qd
+        dE = (model.energy(*_trajectory(t + h)[:2]) - model.energy(*_trajectory(t - h)[:2])) / (2 * h)
+        worst = max(worst, abs(power - dE) / (abs(power) + 1.0))
+    assert worst < 1e-6
+
+
+def test_energy_balance_catches_a_wrong_model(battery):
+    """The check above fails for a model with a wrong platform mass (it can fail)."""
+    right = DiamondModel(battery.robot)
+    wrong = DiamondModel(battery.replace(robot={"m_platform": 0.6}).robot)
+    r, v, a = _trajectory(0.3)
+    h = 1e-5
+    tau = np.asarray(wrong.inverse_dynamics(r, v, a)).ravel()
+    power = tau @ (np.asarray(right.jacobian(r)) @ v)
+    dE = (right.energy(*_trajectory(0.3 + h)[:2]) - right.energy(*_trajectory(0.3 - h)[:2])) / (2 * h)
+    assert abs(power - dE) > 1e-2 * abs(dE)
+
+
+def test_static_torque_by_virtual_work(battery):
+    """At rest tau = g(r): compare with the gravity moments by finite virtual displacement."""
+    model = DiamondModel(battery.robot)
+    m = model.mass
+    rb = battery.robot
+    r = np.array([0.05, -0.7])
+    tau = np.asarray(model.inverse_dynamics(r, [0, 0], [0, 0])).ravel()
+
+    def potential(q):
+        rr = model.fk(q)
+        return rb.g * (m.gravity_moment * np.sin(q).sum() + m.M * rr[1])
+
+    q = np.asarray(model.ik(r)).ravel()
+    h = 1e-6
+    grad = [(potential(q + h * e) - potential(q - h * e)) / (2 * h) for e in np.eye(2)]
+    np.testing.assert_allclose(tau, grad, rtol=1e-7)
+
+
+def test_path_terms_match_model_and_finite_differences(battery):
+    for name, problem in variants(battery).items():
+        dyn = PathDynamics(problem)
+        s = np.linspace(0.002, dyn.length - 0.002, 41)
+        c = dyn.at(s)
+        h = 1e-6
+        cp, cm = dyn.at(s + h), dyn.at(s - h)
+        np.testing.assert_allclose((cp.q - cm.q) / (2 * h), c.q_s, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose((cp.q_s - cm.q_s) / (2 * h), c.q_ss, atol=2e-3, err_msg=name)
+        # tau = a2 sdd + a1 sd^2 + a0 equals D a + H v + g for v = f' sd, a = f' sdd + f'' sd^2
+        for sd, sdd in ((0.7, 3.0), (2.0, -25.0)):
+            tau = c.torque(sdd, sd**2)
+            for k in range(len(s)):
+                ref = np.asarray(dyn.model.inverse_dynamics(
+                    c.f[k], c.f_s[k] * sd, c.f_s[k] * sdd + c.f_ss[k] * sd**2)).ravel()
+                np.testing.assert_allclose(tau[k], ref, atol=1e-10, err_msg=name)
