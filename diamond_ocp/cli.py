@@ -13,7 +13,10 @@ import sys
 from pathlib import Path
 
 from .config import METHODS
-from .errors import ConfigError, DiamondError
+from .errors import ConfigError, DiamondError, InfeasibleError, PathError, SolverError
+
+_PREFIX = {ConfigError: "config error", PathError: "path error", InfeasibleError: "infeasible",
+           SolverError: "solver failed"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -85,11 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "solve":
             return cmd_solve(args)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     except DiamondError as exc:
-        kind = type(exc).__name__.replace("Error", "").lower() or "error"
-        print(f"{kind}: {exc}", file=sys.stderr)
+        print(f"{_PREFIX.get(type(exc), 'error')}: {exc}", file=sys.stderr)
         return exc.exit_status
     return 2

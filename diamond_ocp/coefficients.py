@@ -67,6 +67,8 @@ class PathDynamics:
         q, q_s, q_ss, a2, a1, a0, _ = self.model.path_terms(f, f_s, f_ss)
         self._terms = ca.Function(
             "terms", [s], [f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0])
+        self._torque_terms_s = ca.Function(
+            "torque_terms_s", [s], [ca.jacobian(x, s) for x in (a2, a1, a0)])
         self._cond = ca.Function("cond", [s], [self.model.conditioning(f)])
         self.check_workspace()
 
@@ -80,6 +82,11 @@ class PathDynamics:
         outs = self._terms(s.reshape(1, -1))
         arrays = [np.asarray(o).T for o in outs]  # each (n, 2)
         return Coefficients(s, *arrays)
+
+    def torque_terms_s(self, s):
+        """d/ds of a2, a1, a0 at s (m): three arrays (n, 2), by CasADi AD."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        return tuple(np.asarray(o).T for o in self._torque_terms_s(s.reshape(1, -1)))
 
     @cached_property
     def fine(self) -> Coefficients:

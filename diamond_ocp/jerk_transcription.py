@@ -21,8 +21,15 @@ degenerate case. The objective is T = Σ h_k, exact. The problem is non-convex t
 kinematic equalities; it is started from the convex solution on the same grid
 (sequential scheme: convex solve, then this NLP warm-started from it).
 
-Between the nodes the torque is that of the cubic s(t): it is checked on the resampled
-trajectory, and the jerk bound keeps its excursion between nodes second order in h_k.
+Between the nodes the torque follows the cubic s(t); it is also imposed at the fractions
+ϑ ∈ CHECK_FRACTIONS of each interval in time, τ = ϑ h_k, where the state is polynomial in
+the unknowns (Δa = a_{k+1} − a_k):
+
+    s − s_k = c_k ϑh + a_k ϑ²h²/2 + Δa ϑ³h²/6,   ṡ = c_k + a_k ϑh + Δa ϑ²h/2,   s̈ = a_k + Δa ϑ
+
+and the coefficients there are their first-order Taylor expansion about the position the
+starting guess has at that time (values and s-derivatives are parameters), accurate to the
+square of the distance the solution moves from its guess.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from .coefficients import PathDynamics
 from .transcription import velocity_bound
 
 H_FLOOR = 1e-7  # s: lower bound of an interval duration, keeps s⃛ = Δa/h finite
+CHECK_FRACTIONS = (0.25, 0.5, 0.75)  # where, in time, torques are imposed inside intervals
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,9 @@ def build_jerk_nlp(N: int) -> JerkNLP:
     ds = ca.SX.sym("ds", N)
     J = ca.SX.sym("J")
     A2, A1, A0 = (ca.SX.sym(n, N + 1, 2) for n in ("A2", "A1", "A0"))
+    P = len(CHECK_FRACTIONS)
+    inner = [ca.SX.sym(n, N, 2 * P) for n in ("A2c", "A1c", "A0c", "dA2c", "dA1c", "dA0c")]
+    s_off = ca.SX.sym("s_off", N, P)  # expansion point of each check minus s_k
     da = a[1:] - a[:-1]
     g = [
         c[1:] - c[:-1] - (a[:-1] + a[1:]) * h / 2,
@@ -67,7 +78,20 @@ def build_jerk_nlp(N: int) -> JerkNLP:
     for i in range(2):
         g.append(A2[:, i] * a + A1[:, i] * b + A0[:, i])
     g += [da - J * h, da + J * h]
-    p = ca.vertcat(ds, J, ca.vec(A2), ca.vec(A1), ca.vec(A0))
+    # torques inside the intervals (see module docstring)
+    ck, ak = c[:-1], a[:-1]
+    for j, th in enumerate(CHECK_FRACTIONS):
+        u = ck * th * h + ak * (th * h) ** 2 / 2 + da * th**3 * h**2 / 6 - s_off[:, j]
+        v = ck + ak * th * h + da * th**2 * h / 2
+        acc = ak + da * th
+        for i in range(2):
+            col = 2 * j + i
+            A2i = inner[0][:, col] + inner[3][:, col] * u
+            A1i = inner[1][:, col] + inner[4][:, col] * u
+            A0i = inner[2][:, col] + inner[5][:, col] * u
+            g.append(A2i * acc + A1i * v**2 + A0i)
+    p = ca.vertcat(ds, J, ca.vec(A2), ca.vec(A1), ca.vec(A0), ca.vec(s_off),
+                   *[ca.vec(m) for m in inner])
     nlp = {"x": ca.vertcat(b, a, c, h), "p": p, "f": ca.sum1(h), "g": ca.vertcat(*g)}
     return JerkNLP(N=N, nlp=nlp)
 
@@ -83,14 +107,30 @@ class JerkData:
     x0: np.ndarray
 
 
-def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0) -> JerkData:
-    """Parameters, bounds and initial guess (node values b0, a0 and durations h0)."""
+def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0,
+              s_check) -> JerkData:
+    """Parameters, bounds and initial guess.
+
+    b0, a0: (N+1,) node values and h0: (N,) durations of the starting guess; s_check: (N, P)
+    its positions at the CHECK_FRACTIONS of each interval (the Taylor expansion points).
+    """
     lim = dyn.problem.limits
     N = nlp.N
     ds = np.diff(grid)
     nodes = dyn.at(grid)
+    s_check = np.clip(s_check, grid[:-1, None], grid[1:, None])
+    pts = s_check.ravel()  # row k: fractions of interval k
+    c = dyn.at(pts)
+    d = dyn.torque_terms_s(pts)
+    P = s_check.shape[1]
+
+    def cols(x):  # (N*P, 2) -> (N, 2P), column 2j + i
+        return x.reshape(N, 2 * P).ravel("F")
+
     p = np.concatenate([ds, [lim.jerk_max], nodes.a2.ravel("F"), nodes.a1.ravel("F"),
-                        nodes.a0.ravel("F")])
+                        nodes.a0.ravel("F"), (s_check - grid[:-1, None]).ravel("F"),
+                        cols(c.a2), cols(c.a1), cols(c.a0), cols(d[0]), cols(d[1]),
+                        cols(d[2])])
     inf = np.inf
     ub_b = velocity_bound(nodes, lim.qd_max)
     ub_b[[0, -1]] = 0.0
@@ -101,9 +141,9 @@ def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0) -> 
     ubx = np.concatenate([ub_b, ub_a, np.sqrt(ub_b), np.full(N, inf)])
     tm = lim.tau_max
     lbg = np.concatenate([np.zeros(3 * N + 1), np.full(2 * (N + 1), -tm), np.full(N, -inf),
-                          np.zeros(N)])
+                          np.zeros(N), np.full(2 * N * P, -tm)])
     ubg = np.concatenate([np.zeros(3 * N + 1), np.full(2 * (N + 1), tm), np.zeros(N),
-                          np.full(N, inf)])
+                          np.full(N, inf), np.full(2 * N * P, tm)])
     b0 = np.maximum(b0, 0.0)
     x0 = np.clip(np.concatenate([b0, a0, np.sqrt(b0), h0]), lbx, ubx)
     return JerkData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0)

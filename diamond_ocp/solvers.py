@@ -111,14 +111,37 @@ def solve_convex(problem: Problem, N: int, dyn=None) -> Result:
     return _finish("convex", N, status, profile, stats, t0, dyn, objective=f)
 
 
-def time_grid(profile, N: int):
-    """N+1 nodes equally spaced in time along a profile: (s_k, t_k).
+RAMP_RESOLUTION = 3   # intervals at least in a jerk ramp from (to) rest at the path ends
+RAMP_GROWTH = 1.5     # growth of the interval durations away from the ends
+
+
+def time_grid(profile, N: int, ramp_start: float, ramp_end: float):
+    """N+1 nodes equally spaced in time along a profile, refined at the ends: (s_k, t_k).
 
     The jerk transcription resolves time, not length: near rest a grid uniform in s puts
     tens of milliseconds into one interval. The convex solution's timing is close enough
-    to the jerk-limited one to place the nodes.
+    to the jerk-limited one to place the nodes. Where the jerk ramp from (to) rest, of
+    estimated duration ramp_start (ramp_end) [s], is shorter than RAMP_RESOLUTION uniform
+    intervals, the end intervals shrink to ramp/RAMP_RESOLUTION and grow geometrically by
+    RAMP_GROWTH to the uniform duration.
     """
-    t = np.linspace(0.0, profile.duration, N + 1)
+    T = profile.duration
+
+    def ramp(duration, h_uniform):
+        steps = []
+        h = duration / RAMP_RESOLUTION
+        while h < h_uniform and len(steps) < N // 4:
+            steps.append(h)
+            h *= RAMP_GROWTH
+        return steps
+
+    h_u = T / N
+    head, tail = ramp(ramp_start, h_u), ramp(ramp_end, h_u)
+    n_mid = N - len(head) - len(tail)
+    rest = T - sum(head) - sum(tail)
+    dts = np.concatenate([head, np.full(n_mid, rest / n_mid), tail[::-1]])
+    t = np.concatenate([[0.0], np.cumsum(dts)])
+    t[-1] = T
     s = profile.sample(t)[0]
     s[0], s[-1] = profile.s[0], profile.s[-1]
     return np.maximum.accumulate(s), t
@@ -132,7 +155,7 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
     the convex solution sampled at the new nodes.
     """
     from .coefficients import PathDynamics
-    from .jerk_transcription import jerk_data
+    from .jerk_transcription import CHECK_FRACTIONS, jerk_data
     from .profile import ConstantJerkProfile
 
     t0 = time.perf_counter()
@@ -142,10 +165,14 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
         raise ConfigError("solver.method = 'jerk': needs limits.jerk_max")
     dyn = dyn or PathDynamics(problem)
     convex = solve_convex(problem, N, dyn)
-    grid, t_guess = time_grid(convex.profile, N)
-    _, sd, sdd, _ = convex.profile.sample(t_guess)
+    J = problem.limits.jerk_max
+    cp = convex.profile
+    grid, t_guess = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J)
+    _, sd, sdd, _ = cp.sample(t_guess)
+    h = np.diff(t_guess)
+    s_check = cp.sample((t_guess[:-1, None] + h[:, None] * np.array(CHECK_FRACTIONS)).ravel())[0]
     nlp, solver = _cached("jerk", N, problem.solver.max_iter)
-    data = jerk_data(nlp, dyn, grid, sd**2, sdd, np.diff(t_guess))
+    data = jerk_data(nlp, dyn, grid, sd**2, sdd, h, s_check.reshape(N, -1))
     status, x, stats, f = _call(solver, data)
     _, a, c, h = nlp.split(x)
     c = np.maximum(c, 0.0)

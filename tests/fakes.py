@@ -33,6 +33,10 @@ class ConstantDynamics:
                             q=np.zeros((n, 2)), q_s=self.k * ones, q_ss=0 * ones,
                             a2=self.m * ones, a1=0 * ones, a0=0 * ones)
 
+    def torque_terms_s(self, s):
+        zeros = np.zeros((len(np.atleast_1d(s)), 2))
+        return zeros, zeros, zeros
+
     def closed_form_time(self):
         lim = self.problem.limits
         a = lim.tau_max / self.m

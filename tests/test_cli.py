@@ -1,0 +1,95 @@
+"""Command line (SPEC §6): in-process runs writing every file, exit codes, no tracebacks."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import yaml
+
+from diamond_ocp.cli import main
+from diamond_ocp.result import COLUMNS
+
+from .conftest import BATTERY, ROOT
+
+FILES = {"summary.json", "trajectory.csv", "path.png", "phase_plane.png", "joints.png",
+         "path_derivatives.png"}
+
+
+def write_config(tmp_path, edit=None, name="task.yaml"):
+    d = yaml.safe_load(BATTERY.read_text())
+    if edit:
+        edit(d)
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(d))
+    return p
+
+
+def test_solve_writes_every_file(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["solve", str(BATTERY), "--method", "convex", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "traversal time" in text and " s\n" in text
+    assert {p.name for p in out.iterdir()} == FILES
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("method", "N", "traversal_time", "solve_time", "status", "peak_torque_ratio",
+                "peak_velocity_ratio", "peak_jerk_ratio", "config"):
+        assert key in summary
+    assert summary["method"] == "convex" and summary["status"] == "optimal"
+    assert summary["config"]["robot"]["l1"] == 0.25
+    header = (out / "trajectory.csv").read_text().splitlines()[0]
+    assert header == ",".join(COLUMNS)
+    rows = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
+    assert rows.shape[1] == 19
+    assert abs(rows[-1, 0] - summary["traversal_time"]) < 1e-11
+
+
+def test_default_method_and_out_dir(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    cfg = write_config(tmp_path, name="cell.yaml")
+    assert main(["solve", str(cfg)]) == 0
+    summary = json.loads((tmp_path / "out" / "cell" / "summary.json").read_text())
+    assert summary["method"] == "jerk" and summary["peak_jerk_ratio"] <= 1.01
+
+
+def test_bad_config_exit_2_and_no_output(tmp_path, capsys):
+    cfg = write_config(tmp_path, lambda d: d["robot"].update(l1=-1))
+    out = tmp_path / "out"
+    assert main(["solve", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "robot.l1 = -1: must be positive" in err and "Traceback" not in err
+    assert not (out / "trajectory.csv").exists()
+
+
+def test_infeasible_exit_1_and_stale_csv_removed(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["solve", str(BATTERY), "--method", "convex", "--out", str(out)]) == 0
+    assert (out / "trajectory.csv").exists()
+    weak = write_config(tmp_path, lambda d: d["limits"].update(tau_max=0.5))
+    assert main(["solve", str(weak), "--method", "convex", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "cannot hold the robot" in err and "s = " in err
+    assert not (out / "trajectory.csv").exists()
+
+
+def test_bad_arguments_exit_2():
+    for args in (["solve", str(BATTERY), "--method", "fast"], ["solve", str(BATTERY), "--N", "x"],
+                 ["solve", str(BATTERY), "--N", "1"], ["frobnicate"]):
+        proc = subprocess.run([sys.executable, "-m", "diamond_ocp", *args], cwd=ROOT,
+                              capture_output=True, text=True)
+        assert proc.returncode == 2, args
+        assert "Traceback" not in proc.stderr
+
+
+def test_missing_file_exit_2(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "diamond_ocp", "solve",
+                           str(tmp_path / "nope.yaml")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "not found" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_unreachable_point_exit_2(tmp_path, capsys):
+    cfg = write_config(tmp_path, lambda d: d["path"].update(pick=[-0.6, -0.72]))
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "out of reach of chain 1" in err and "s = 0.0000 m" in err

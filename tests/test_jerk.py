@@ -1,0 +1,64 @@
+"""Jerk-limited solve (issue 4): limits in time, rest with s'' = 0, convergence, ordering."""
+
+import numpy as np
+import pytest
+
+from diamond_ocp.solvers import solve
+
+from .conftest import variants
+
+LIMIT_TOL = 5e-3   # torques and joint speeds within 0.5 % at every CSV row
+JERK_TOL = 1e-2    # path jerk within 1 % (sddd column)
+JERK_FD_TOL = 2e-2  # finite difference of sdd at 1 kHz within 2 %
+
+
+@pytest.fixture(scope="module")
+def jerk_cases(battery):
+    v = variants(battery)
+    return {k: v[k] for k in ("battery", "right_to_left", "unequal_heights", "bigger_robot",
+                              "heavy_payload_weak_motor")}
+
+
+@pytest.fixture(scope="module")
+def jerk_solved(jerk_cases):
+    return {k: solve(p, "jerk", 200) for k, p in jerk_cases.items()}
+
+
+def test_limits_on_the_resampled_trajectory(jerk_cases, jerk_solved):
+    for name, r in jerk_solved.items():
+        lim = jerk_cases[name].limits
+        d = r.sample()
+        assert np.max(np.abs([d["tau1"], d["tau2"]])) <= lim.tau_max * (1 + LIMIT_TOL), name
+        assert np.max(np.abs([d["qd1"], d["qd2"]])) <= lim.qd_max * (1 + LIMIT_TOL), name
+        assert np.max(np.abs(d["sddd"])) <= lim.jerk_max * (1 + JERK_TOL), name
+        fd = np.diff(d["sdd"]) / np.diff(d["t"])
+        assert np.max(np.abs(fd)) <= lim.jerk_max * (1 + JERK_FD_TOL), name
+        # the first and last milliseconds too: the ends are at rest with s'' = 0
+        for k in (0, -1):
+            assert abs(d["sdd"][k]) < 1e-9 and abs(d["sd"][k]) < 1e-9, name
+        assert abs(d["s"][-1] - r.dynamics.length) < 1e-12
+
+
+def test_never_faster_than_convex(jerk_cases, jerk_solved):
+    for name, r in jerk_solved.items():
+        tc = solve(jerk_cases[name], "convex", 200).traversal_time
+        assert r.traversal_time >= tc * (1 - 1e-6), name
+        assert r.info["convex_time"] == pytest.approx(tc, rel=1e-12)
+
+
+def test_converges_with_N(battery):
+    """N-convergence at the battery task: T_200 within 0.5 % of T_800 (the converged value
+    within ~1e-5, see the closed-form test)."""
+    T = {N: solve(battery, "jerk", N).traversal_time for N in (100, 200, 800)}
+    assert abs(T[200] / T[800] - 1) < 5e-3
+    assert abs(T[100] / T[800] - 1) < 5e-3
+
+
+def test_monotone_in_jerk_max_and_convex_limit(battery):
+    """T does not increase as jerk_max grows (up to the ~1e-4 discretisation noise at
+    N = 200) and reaches the convex time within 0.2 % when jerk_max is very large."""
+    Js = [500.0, 1000.0, 3000.0, 1e4, 1e5, 1e7]
+    T = [solve(battery.replace(limits={"jerk_max": J}), "jerk", 200).traversal_time for J in Js]
+    assert all(t2 <= t1 * (1 + 3e-4) for t1, t2 in zip(T[:-1], T[1:])), T
+    tc = solve(battery, "convex", 200).traversal_time
+    assert abs(T[-1] / tc - 1) < 2e-3

@@ -1,0 +1,127 @@
+"""Planner acceptance (issue 2): optimum against an independent reference, limits on the
+1 kHz resampled trajectory, torques recomputed from the CSV, rest-to-rest, convergence."""
+
+import numpy as np
+import pytest
+
+from diamond_ocp.io import read_trajectory, write_outputs
+from diamond_ocp.solvers import solve
+
+from .conftest import variants
+
+# Tolerances of the acceptance criteria (issue 2)
+T_REF_TOL = 2e-3       # convex T within 0.2 % of the independent (phase-plane) optimum
+LIMIT_TOL = 5e-3       # |tau|, |qd| within 0.5 % of their limits at every CSV row
+TAU_RECOMPUTE_TOL = 5e-3  # CSV torque vs model torque from x, y, v, a: 0.5 % of tau_max
+
+
+def convex(problem):
+    return problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
+
+
+@pytest.fixture(scope="module")
+def cases(battery):
+    return {name: convex(p) for name, p in variants(battery).items()}
+
+
+@pytest.fixture(scope="module")
+def solved(cases):
+    return {name: (solve(p, "convex", 200), solve(p, "phase_plane", 200))
+            for name, p in cases.items()}
+
+
+def test_convex_agrees_with_phase_plane(solved):
+    for name, (c, pp) in solved.items():
+        err = c.traversal_time / pp.traversal_time - 1
+        # the convex discretisation is conservative: never faster beyond solver tolerance
+        assert -1e-6 < err < T_REF_TOL, (name, err)
+
+
+def test_phase_plane_reference_is_converged(cases):
+    """The reference itself: halving its step changes T by < 1e-5 (second-order Heun)."""
+    for name in ("battery", "arm_through_pi"):
+        t1 = solve(cases[name], "phase_plane", 200).traversal_time
+        t2 = solve(cases[name], "phase_plane", 400).traversal_time
+        assert abs(t1 / t2 - 1) < 1e-5, name
+
+
+def _check_csv(problem, result, out_dir):
+    write_outputs(result, out_dir, plots=False)
+    d = read_trajectory(out_dir / "trajectory.csv")
+    lim = problem.limits
+    rate = problem.output.sample_rate
+    # rows every 1/rate from 0, the last at T exactly (12 significant digits in the CSV)
+    assert d["t"][0] == 0.0
+    np.testing.assert_allclose(np.diff(d["t"][:-1]), 1 / rate, rtol=1e-9)
+    assert abs(d["t"][-1] - result.traversal_time) < 1e-11
+    assert 0 < d["t"][-1] - d["t"][-2] <= 1 / rate + 1e-12
+    # limits at every row
+    assert np.max(np.abs([d["tau1"], d["tau2"]])) <= lim.tau_max * (1 + LIMIT_TOL)
+    if lim.qd_max is not None:
+        assert np.max(np.abs([d["qd1"], d["qd2"]])) <= lim.qd_max * (1 + LIMIT_TOL)
+    # rest to rest, pick to place
+    for k, point in ((0, problem.path.pick), (-1, problem.path.place)):
+        np.testing.assert_allclose([d["x"][k], d["y"][k]], point, atol=1e-9)
+        assert abs(d["sd"][k]) < 1e-8 and abs(d["vx"][k]) < 1e-8 and abs(d["vy"][k]) < 1e-8
+        assert abs(d["qd1"][k]) < 1e-7 and abs(d["qd2"][k]) < 1e-7
+    # torques recomputed from x, y, v, a with the SPEC §2 model
+    model = result.dynamics.model
+    tau = np.asarray(model.inverse_dynamics(
+        np.vstack([d["x"], d["y"]]), np.vstack([d["vx"], d["vy"]]),
+        np.vstack([d["ax"], d["ay"]])))
+    assert np.max(np.abs(tau - np.vstack([d["tau1"], d["tau2"]]))) < TAU_RECOMPUTE_TOL * lim.tau_max
+    # joint angles from the positions, and continuous
+    q = np.asarray(model.ik(np.vstack([d["x"], d["y"]])))
+    np.testing.assert_allclose(q, np.vstack([d["q1"], d["q2"]]), atol=1e-9)
+    assert np.max(np.abs(np.diff(q, axis=1))) < 0.05  # rad per ms: no 2 pi jump
+    return d
+
+
+def test_csv_of_every_variant(solved, cases, tmp_path):
+    for name, (c, pp) in solved.items():
+        for r in (c, pp):
+            _check_csv(cases[name], r, tmp_path / f"{name}_{r.method}")
+
+
+def test_columns_are_time_derivatives(battery, tmp_path):
+    """Each column is the derivative of the one before it on the same trajectory."""
+    problem = battery.replace(output={"sample_rate": 20000.0})
+    for method in ("convex", "jerk"):
+        r = solve(problem if method == "jerk" else convex(problem), method, 200)
+        d = r.sample()
+        t = d["t"][:-1]
+        dt = np.diff(t)
+
+        def check(x, xd, scale):
+            fd = np.diff(x[:-1]) / dt
+            ref = 0.5 * (xd[:-2] + xd[1:-1])
+            ok = np.abs(fd - ref) <= 1e-3 * scale  # central-difference error ~ h^2 x''' / 12
+            assert np.mean(ok) > 0.995, (method, np.max(np.abs(fd - ref)))
+
+        check(d["s"], d["sd"], np.max(np.abs(d["sd"])))
+        check(d["sd"], d["sdd"], np.max(np.abs(d["sdd"])))
+        check(d["x"], d["vx"], np.max(np.abs(d["vx"])))
+        check(d["vy"], d["ay"], np.max(np.abs(d["ay"])))
+        check(d["q1"], d["qd1"], np.max(np.abs(d["qd1"])))
+        check(d["qd2"], d["qdd2"], np.max(np.abs(d["qdd2"])))
+        if method == "jerk":
+            check(d["sdd"], d["sddd"], problem.limits.jerk_max)
+
+
+def test_convex_converges_with_N(cases):
+    """T_N decreases towards the reference at about second order; N = 200 within 0.2 %."""
+    problem = cases["battery"]
+    ref = solve(problem, "phase_plane", 400).traversal_time
+    errs = [solve(problem, "convex", N).traversal_time / ref - 1 for N in (50, 100, 200, 400)]
+    assert all(e > -1e-6 for e in errs)
+    assert errs[2] < T_REF_TOL
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 1.3), orders  # second order in Δs, less where switches dominate
+
+
+def test_relaxing_a_limit_never_slows(cases):
+    base = cases["battery"]
+    t0 = solve(base, "convex", 200).traversal_time
+    for change in ({"tau_max": 25.0}, {"qd_max": 7.0}, {"qd_max": None}):
+        t1 = solve(base.replace(limits=change), "convex", 200).traversal_time
+        assert t1 <= t0 * (1 + 1e-7), change
