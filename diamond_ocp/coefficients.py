@@ -18,9 +18,10 @@ from .errors import PathError
 from .model import DiamondModel
 from .path import Path, build_path
 
-# Grid density on the corners relative to the straight lines: the coefficients vary on the
-# corner scale (~1 cm) there, and on the robot scale (~0.5 m) on the straight lines.
-CORNER_DENSITY = 6.0
+# Share of the grid intervals each corner gets, whatever its size: the coefficients vary on
+# the corner's own scale there (curvature ~ 1/corner), so the interpolation error between
+# nodes depends on the number of intervals per corner, not on their length.
+CORNER_SHARE = 0.2
 # Singularity margins of the workspace check (dimensionless sines, see model.conditioning).
 SERIAL_MARGIN = 0.05 ** 2   # sin²α: arm and distal rod closer than ~3° to aligned
 PARALLEL_MARGIN = 0.05      # distal rods closer than ~3° to parallel
@@ -132,21 +133,24 @@ class PathDynamics:
 def make_grid(path: Path, N: int) -> np.ndarray:
     """N+1 grid nodes on [0, L], with a node at every segment joint.
 
-    Intervals are shared out among the segments in proportion to length × density (density
-    CORNER_DENSITY on the corners, 1 on the straight lines), at least one per segment, and
-    are uniform within a segment.
+    Each corner gets CORNER_SHARE·N intervals, the straight lines share the rest in
+    proportion to their length; at least one per segment, uniform within a segment. The
+    rounding is mirror-symmetric (the longest straight line absorbs it), so a task and its
+    reverse get mirrored grids.
     """
     segs = path.segments
-    if N < len(segs):
+    if N < 2 * len(segs):
         # Too few intervals to give every segment one: a uniform grid instead.
         return np.linspace(0.0, path.length, N + 1)
-    w = np.array([seg.length * (CORNER_DENSITY if seg.name.startswith("corner") else 1.0)
-                  for seg in segs])
-    share = w / w.sum() * N
-    n = np.maximum(1, np.floor(share).astype(int))
-    while n.sum() < N:  # largest remainders first
-        n[np.argmax(share - n)] += 1
-    while n.sum() > N:
-        n[np.argmax(np.where(n > 1, n - share, -np.inf))] -= 1
+    corner = np.array([seg.name.startswith("corner") for seg in segs])
+    straight_len = np.array([0.0 if c else seg.length for seg, c in zip(segs, corner)])
+    n_corner = int(round(CORNER_SHARE * N))
+    rest = N - n_corner * corner.sum()
+    share = np.where(corner, n_corner, rest * straight_len / max(straight_len.sum(), 1e-300))
+    n = np.maximum(1, np.round(share).astype(int))
+    absorb = int(np.argmax(np.where(corner, -1.0, straight_len))) if (~corner).any() else 0
+    n[absorb] += N - n.sum()
+    if n[absorb] < 1:  # pathological shares: fall back to a uniform grid
+        return np.linspace(0.0, path.length, N + 1)
     nodes = [np.linspace(seg.s0, seg.s0 + seg.length, k + 1)[:-1] for seg, k in zip(segs, n)]
     return np.concatenate(nodes + [np.array([path.length])])

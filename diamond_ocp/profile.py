@@ -105,8 +105,10 @@ class LinearAccelerationProfile:
     s̈ = a_k + κ_k (s − s_k), κ_k = (a_{k+1} − a_k)/Δs_k [1/s²]: a linear ODE in time with a
     closed-form solution, so the profile is sampled exactly, and s⃛ = κ_k ṡ.
 
-    Each interval is integrated from its end with the larger ṡ towards the other, so an end
-    at rest is an initial condition, never a tangency to be found.
+    Each interval is integrated from its end with the smaller ṡ towards the other: an end at
+    rest is then an initial condition, and the far end, where the crossing time is solved
+    for, moves at the larger speed, which makes that time well conditioned (at a far end at
+    rest u(t) would be flat and the time only known to √ε).
     """
 
     s: np.ndarray
@@ -124,7 +126,7 @@ class LinearAccelerationProfile:
         a = _project_accelerations(s, b, np.asarray(a, dtype=float))
         ds = np.diff(s)
         kappa = np.diff(a) / ds
-        forward = b[:-1] >= b[1:]
+        forward = b[:-1] <= b[1:]
         v0 = np.sqrt(np.where(forward, b[:-1], b[1:]))
         a0 = np.where(forward, a[:-1], -a[1:])
         dt = _interval_time(ds, v0, a0, kappa)
@@ -149,7 +151,7 @@ class LinearAccelerationProfile:
         k = np.clip(np.searchsorted(tn, t, side="right") - 1, 0, len(self.s) - 2)
         tau = np.clip(t - tn[k], 0.0, self.dt[k])
         kappa = self.kappa[k]
-        forward = self.b[k] >= self.b[k + 1]
+        forward = self.b[k] <= self.b[k + 1]
         ds = self.s[k + 1] - self.s[k]
         # forward: from node k; backward: w = Δs − u from node k+1 with time reversed
         tt = np.where(forward, tau, self.dt[k] - tau)
@@ -167,7 +169,8 @@ def _interval_time(ds, v0, a0, kappa, iterations: int = 200):
     """Time for the motion ü = a0 + κu, u(0)=0, u̇(0)=v0 to reach u = ds (vectorised).
 
     Bisection on [0, t_hi]: u is increasing until it reaches ds (the speed there is the
-    larger end speed, > 0), t_hi is doubled until u(t_hi) ≥ ds.
+    larger end speed, > 0), t_hi is doubled until u(t_hi) ≥ ds. A start from rest needs
+    a0 + κ·0 > 0 or, with a0 = 0, κ > 0 (b_k = 0 and b_{k+1} > 0 imply it).
     """
     lo = np.zeros_like(ds)
     hi = 2 * ds / np.maximum(v0 + np.sqrt(np.maximum(v0**2 + 2 * a0 * ds, 0)), 1e-300)

@@ -30,6 +30,13 @@ _STATUS = {
 
 _solver_cache: dict = {}
 
+# Limits are verified on the continuous trajectory at BACKOFF_SAMPLES points per interval;
+# where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that interval
+# are backed off and the NLP is solved again from its solution, at most BACKOFF_ROUNDS times.
+BACKOFF_SAMPLES = 8
+BACKOFF_TOL = 1e-3
+BACKOFF_ROUNDS = 3
+
 
 def _ipopt(name: str, nlp: dict, max_iter: int):
     import casadi as ca
@@ -95,7 +102,7 @@ def solve_convex(problem: Problem, N: int, dyn=None) -> Result:
     """Time-optimal trajectory under torque and joint-speed limits (convex NLP)."""
     from .coefficients import PathDynamics
     from .profile import LinearAccelerationProfile
-    from .transcription import guess_from_nodes, nlp_data
+    from .transcription import guess_from_nodes, nlp_data, tighten
 
     t0 = time.perf_counter()
     dyn = dyn or PathDynamics(problem)
@@ -103,12 +110,41 @@ def solve_convex(problem: Problem, N: int, dyn=None) -> Result:
     grid = nlp_grid(dyn, N)
     nlp, solver = _cached("convex", N, problem.solver.max_iter)
     data = nlp_data(nlp, dyn, grid, guess_from_nodes(grid, _initial_b(dyn, grid)))
-    status, x, stats, f = _call(solver, data)
-    b, a, _, _ = nlp.split(x)
-    b = b.copy()
-    b[[0, -1]] = 0.0  # rest to rest (Ipopt returns its bound to ~1e-17)
-    profile = LinearAccelerationProfile.from_nodes(grid, b, a)
-    return _finish("convex", N, status, profile, stats, t0, dyn, objective=f)
+    rounds = 0
+    while True:
+        status, x, stats, f = _call(solver, data)
+        b, a, _, _ = nlp.split(x)
+        b = b.copy()
+        b[[0, -1]] = 0.0  # rest to rest (Ipopt returns its bound to ~1e-17)
+        profile = LinearAccelerationProfile.from_nodes(grid, b, a)
+        if not status.ok or rounds == BACKOFF_ROUNDS:
+            break
+        tau_excess, qd_ratio = interval_excess(profile, dyn)
+        lim = problem.limits
+        if (np.max(tau_excess) <= BACKOFF_TOL * lim.tau_max
+                and np.max(qd_ratio) <= 1 + BACKOFF_TOL):
+            break
+        data = tighten(nlp, data, tau_excess, qd_ratio, x)
+        rounds += 1
+    return _finish("convex", N, status, profile, stats, t0, dyn, objective=f,
+                   backoff_rounds=rounds)
+
+
+def interval_excess(profile, dyn):
+    """Largest torque above tau_max [N m] per interval and joint, (N, 2), and largest
+    |θ̇|/θ̇_max per interval, (N,), on BACKOFF_SAMPLES points in time per interval."""
+    lim = dyn.problem.limits
+    frac = (np.arange(BACKOFF_SAMPLES) + 0.5) / BACKOFF_SAMPLES
+    t = (profile.t[:-1, None] + profile.dt[:, None] * frac).ravel()
+    s, sd, sdd, _ = profile.sample(t)
+    c = dyn.at(s)
+    n = len(profile.dt)
+    tau = np.abs(c.torque(sdd, sd**2)).reshape(n, BACKOFF_SAMPLES, 2).max(axis=1)
+    tau_excess = tau - lim.tau_max
+    if lim.qd_max is None:
+        return tau_excess, np.zeros(n)
+    qd = (np.abs(c.q_s) * sd[:, None]).reshape(n, BACKOFF_SAMPLES, 2).max(axis=(1, 2))
+    return tau_excess, qd / lim.qd_max
 
 
 RAMP_RESOLUTION = 3   # intervals at least in a jerk ramp from (to) rest at the path ends
@@ -164,7 +200,11 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
 
         raise ConfigError("solver.method = 'jerk': needs limits.jerk_max")
     dyn = dyn or PathDynamics(problem)
-    convex = solve_convex(problem, N, dyn)
+    try:
+        convex = solve_convex(problem, N, dyn)
+    except (InfeasibleError, SolverError) as exc:
+        raise type(exc)(f"jerk: the convex starting solve failed: {exc}",
+                        result=exc.result) from None
     J = problem.limits.jerk_max
     cp = convex.profile
     grid, t_guess = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J)

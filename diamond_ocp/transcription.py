@@ -131,3 +131,37 @@ def guess_from_nodes(grid: np.ndarray, b: np.ndarray, a: np.ndarray | None = Non
     ds = np.diff(grid)
     bm = np.maximum(b[:-1] + ds * (3 * a[:-1] + a[1:]) / 4, 0.0)
     return np.concatenate([b, a, np.sqrt(b), np.sqrt(bm)])
+
+
+def tighten(nlp: TimeOptimalNLP, data: NLPData, tau_excess: np.ndarray,
+            qd_ratio: np.ndarray, x0: np.ndarray) -> NLPData:
+    """Bounds backed off on the intervals where the continuous trajectory broke a limit.
+
+    tau_excess: (N, 2) torque above tau_max between the check points [N m] (≤ 0: none);
+    qd_ratio: (N,) largest |θ̇|/θ̇_max on each interval. The torque bounds of the interval's
+    check rows move inwards by 1.2·excess; its b bounds (nodes and midpoint) shrink by the
+    square of the speed ratio (times 1.001). x0 is the warm start.
+    """
+    N = nlp.N
+    lbg, ubg, ubx = data.lbg.copy(), data.ubg.copy(), data.ubx.copy()
+    base = N  # after the N link rows: per joint, N+1 node rows then N midpoint rows
+    for i in range(2):
+        node0 = base + i * (2 * N + 1)
+        mid0 = node0 + N + 1
+        margin = 1.2 * np.maximum(tau_excess[:, i], 0.0)
+        for rows in (node0 + np.arange(N), node0 + np.arange(1, N + 1), mid0 + np.arange(N)):
+            ubg[rows] -= margin
+            lbg[rows] += margin
+    shrink = 1.0 / (1.001 * np.maximum(qd_ratio, 1.0) ** 2)
+    shrink[qd_ratio <= 1.0] = 1.0
+    vel0 = base + 2 * (2 * N + 1)
+    for i in range(2):
+        rows = vel0 + i * N + np.arange(N)
+        ubg[rows] = np.minimum(ubg[rows], ubg[rows] * shrink)
+    node_shrink = np.ones(N + 1)
+    node_shrink[:-1] = np.minimum(node_shrink[:-1], shrink)
+    node_shrink[1:] = np.minimum(node_shrink[1:], shrink)
+    ubx[: N + 1] *= node_shrink
+    ubx[2 * N + 2: 3 * N + 3] *= np.sqrt(node_shrink)
+    return NLPData(grid=data.grid, p=data.p, lbx=data.lbx, ubx=ubx, lbg=lbg, ubg=ubg,
+                   x0=np.clip(x0, data.lbx, ubx), nodes=data.nodes, mids=data.mids)
