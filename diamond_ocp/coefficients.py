@@ -70,6 +70,7 @@ class PathDynamics:
             "terms", [s], [f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0])
         self._torque_terms_s = ca.Function(
             "torque_terms_s", [s], [ca.jacobian(x, s) for x in (a2, a1, a0)])
+        self._q_sss = ca.Function("q_sss", [s], [ca.jacobian(q_ss, s)])
         self._cond = ca.Function("cond", [s], [self.model.conditioning(f)])
         self.check_workspace()
 
@@ -85,9 +86,14 @@ class PathDynamics:
         return Coefficients(s, *arrays)
 
     def torque_terms_s(self, s):
-        """d/ds of a2, a1, a0 at s (m): three arrays (n, 2), by CasADi AD."""
+        """d/ds of a2, a1, a0 at s (m): three arrays (n, 2), by CasADi AD (through f_sss)."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
         return tuple(np.asarray(o).T for o in self._torque_terms_s(s.reshape(1, -1)))
+
+    def q_sss(self, s) -> np.ndarray:
+        """Third s-derivative of q at s (m), (n, 2) [rad/m^3], by CasADi AD."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        return np.asarray(self._q_sss(s.reshape(1, -1))).T
 
     @cached_property
     def fine(self) -> Coefficients:

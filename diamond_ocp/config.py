@@ -43,11 +43,17 @@ class Robot:
 
 @dataclass(frozen=True)
 class Limits:
-    """|tau_i| <= tau_max [N m], |qd_i| <= qd_max [rad/s], |sddd| <= jerk_max [m/s^3]."""
+    """|tau_i| <= tau_max [N m], |qd_i| <= qd_max [rad/s], |sddd| <= jerk_max [m/s^3].
+
+    Beyond the paper, enforced by method "jerk" only: |qddd_i| <= joint_jerk_max [rad/s^3],
+    |d tau_i/dt| <= tau_rate_max [N m/s].
+    """
 
     tau_max: float
     qd_max: float | None = None
     jerk_max: float | None = None
+    joint_jerk_max: float | None = None
+    tau_rate_max: float | None = None
 
 
 @dataclass(frozen=True)
@@ -136,6 +142,8 @@ _LIMIT_KEYS = {
     "tau_max": (_REQUIRED, "positive"),
     "qd_max": (_OPTIONAL, "positive"),
     "jerk_max": (_OPTIONAL, "positive"),
+    "joint_jerk_max": (_OPTIONAL, "positive"),
+    "tau_rate_max": (_OPTIONAL, "positive"),
 }
 _SECTIONS = ("robot", "limits", "path", "solver", "output")
 

@@ -43,22 +43,49 @@ from .coefficients import PathDynamics
 from .transcription import velocity_bound
 
 H_FLOOR = 1e-7  # s: lower bound of an interval duration, keeps s⃛ = Δa/h finite
+LEFT_LIMIT = 1e-12  # relative offset that evaluates a coefficient just left of a node
 CHECK_FRACTIONS = (0.25, 0.5, 0.75)  # where, in time, torques are imposed inside intervals
 
 
 @dataclass(frozen=True)
 class JerkNLP:
-    """Symbolic jerk NLP for N intervals; x = (b, a, c, h)."""
+    """Symbolic jerk NLP for N intervals; x = (b, a, c, h).
+
+    extras: the optional limits built in, a subset of ("joint_jerk", "tau_rate").
+    """
 
     N: int
     nlp: dict
+    extras: tuple = ()
 
     def split(self, x: np.ndarray):
         N = self.N
         return x[: N + 1], x[N + 1: 2 * N + 2], x[2 * N + 2: 3 * N + 3], x[3 * N + 3:]
 
 
-def build_jerk_nlp(N: int) -> JerkNLP:
+def _rate_terms(kind, v, acc, jerk, terms):
+    """Joint jerk or torque rate of both joints at states (v, acc, jerk), per eq.:
+
+    q⃛ = q_s s⃛ + 3 q_ss ṡ s̈ + q_sss ṡ³,
+    τ̇ = a2_s ṡ s̈ + a2 s⃛ + a1_s ṡ³ + 2 a1 ṡ s̈ + a0_s ṡ       (_s = d/ds).
+    terms: the six (n, 2) parameter blocks (q_s, q_ss, q_sss) or (a2, a1, a2_s, a1_s, a0_s).
+    """
+    out = []
+    for i in range(2):
+        if kind == "joint_jerk":
+            q_s, q_ss, q_sss = (x[:, i] for x in terms)
+            out.append(q_s * jerk + 3 * q_ss * v * acc + q_sss * v**3)
+        else:
+            a2, a1, a2_s, a1_s, a0_s = (x[:, i] for x in terms)
+            out.append(a2_s * v * acc + a2 * jerk + a1_s * v**3 + 2 * a1 * v * acc + a0_s * v)
+    return out
+
+
+EXTRA_TERMS = {"joint_jerk": ("q_s", "q_ss", "q_sss"),
+               "tau_rate": ("a2", "a1", "a2_s", "a1_s", "a0_s")}
+
+
+def build_jerk_nlp(N: int, extras: tuple = ()) -> JerkNLP:
     b = ca.SX.sym("b", N + 1)
     a = ca.SX.sym("a", N + 1)
     c = ca.SX.sym("c", N + 1)
@@ -90,10 +117,26 @@ def build_jerk_nlp(N: int) -> JerkNLP:
             A1i = inner[1][:, col] + inner[4][:, col] * u
             A0i = inner[2][:, col] + inner[5][:, col] * u
             g.append(A2i * acc + A1i * v**2 + A0i)
-    p = ca.vertcat(ds, J, ca.vec(A2), ca.vec(A1), ca.vec(A0), ca.vec(s_off),
-                   *[ca.vec(m) for m in inner])
-    nlp = {"x": ca.vertcat(b, a, c, h), "p": p, "f": ca.sum1(h), "g": ca.vertcat(*g)}
-    return JerkNLP(N=N, nlp=nlp)
+    p = [ds, J, ca.vec(A2), ca.vec(A1), ca.vec(A0), ca.vec(s_off),
+         *[ca.vec(m) for m in inner]]
+    # optional joint-jerk and torque-rate limits: at every node with the jerk of the
+    # interval after it and of the one before it, and at the check fractions
+    jerk = da / h
+    for kind in extras:
+        names = EXTRA_TERMS[kind]
+        after = [ca.SX.sym(f"{kind}_{n}", N + 1, 2) for n in names]
+        before = [ca.SX.sym(f"{kind}_{n}_left", N + 1, 2) for n in names]
+        at_checks = [ca.SX.sym(f"{kind}_{n}_c", N, 2 * P) for n in names]
+        p += [ca.vec(m) for m in after + before + at_checks]
+        g += _rate_terms(kind, c[:-1], a[:-1], jerk, [m[:-1, :] for m in after])
+        g += _rate_terms(kind, c[1:], a[1:], jerk, [m[1:, :] for m in before])
+        for j, th in enumerate(CHECK_FRACTIONS):
+            v = ck + ak * th * h + da * th**2 * h / 2
+            acc = ak + da * th
+            g += _rate_terms(kind, v, acc, jerk, [m[:, 2 * j: 2 * j + 2] for m in at_checks])
+    nlp = {"x": ca.vertcat(b, a, c, h), "p": ca.vertcat(*p), "f": ca.sum1(h),
+           "g": ca.vertcat(*g)}
+    return JerkNLP(N=N, nlp=nlp, extras=tuple(extras))
 
 
 @dataclass(frozen=True)
@@ -140,10 +183,35 @@ def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0,
     lbx = np.concatenate([np.zeros(N + 1), lb_a, np.zeros(N + 1), np.full(N, H_FLOOR)])
     ubx = np.concatenate([ub_b, ub_a, np.sqrt(ub_b), np.full(N, inf)])
     tm = lim.tau_max
-    lbg = np.concatenate([np.zeros(3 * N + 1), np.full(2 * (N + 1), -tm), np.full(N, -inf),
-                          np.zeros(N), np.full(2 * N * P, -tm)])
-    ubg = np.concatenate([np.zeros(3 * N + 1), np.full(2 * (N + 1), tm), np.zeros(N),
-                          np.full(N, inf), np.full(2 * N * P, tm)])
+    lbg = [np.zeros(3 * N + 1), np.full(2 * (N + 1), -tm), np.full(N, -inf),
+           np.zeros(N), np.full(2 * N * P, -tm)]
+    ubg = [np.zeros(3 * N + 1), np.full(2 * (N + 1), tm), np.zeros(N),
+           np.full(N, inf), np.full(2 * N * P, tm)]
+    extra_p = []
+    for kind in nlp.extras:
+        bound = lim.joint_jerk_max if kind == "joint_jerk" else lim.tau_rate_max
+        # the interval after a node sees the coefficients at the node, the interval before
+        # it their limit from the left (the third path derivative jumps at segment joints)
+        after = rate_coefficients(dyn, kind, grid)
+        before = rate_coefficients(dyn, kind, grid - LEFT_LIMIT * dyn.length)
+        node_terms = [np.vstack([x[:1], y[1:]]) for x, y in zip(after, before)]
+        check_terms = rate_coefficients(dyn, kind, pts)
+        extra_p += [x.ravel("F") for x in after] + [x.ravel("F") for x in node_terms]
+        extra_p += [cols(x) for x in check_terms]
+        n_rows = 2 * (2 * N) + 2 * N * P
+        lbg.append(np.full(n_rows, -bound))
+        ubg.append(np.full(n_rows, bound))
+    p = np.concatenate([p] + extra_p)
+    lbg, ubg = np.concatenate(lbg), np.concatenate(ubg)
     b0 = np.maximum(b0, 0.0)
     x0 = np.clip(np.concatenate([b0, a0, np.sqrt(b0), h0]), lbx, ubx)
     return JerkData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0)
+
+
+def rate_coefficients(dyn: PathDynamics, kind: str, s: np.ndarray) -> list[np.ndarray]:
+    """The (n, 2) blocks of EXTRA_TERMS[kind] at the path parameters s."""
+    c = dyn.at(s)
+    if kind == "joint_jerk":
+        return [c.q_s, c.q_ss, dyn.q_sss(s)]
+    a2_s, a1_s, a0_s = dyn.torque_terms_s(s)
+    return [c.a2, c.a1, a2_s, a1_s, a0_s]

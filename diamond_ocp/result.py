@@ -84,14 +84,36 @@ class Result:
         tau = max(np.max(np.abs(d["tau1"])), np.max(np.abs(d["tau2"])))
         qd = max(np.max(np.abs(d["qd1"])), np.max(np.abs(d["qd2"])))
         jerk = np.max(np.abs(d["sddd"]))
+        qddd, tau_rate = self.rates(d)
+        peak_qddd = float(np.max(np.abs(qddd)))
+        peak_tau_rate = float(np.max(np.abs(tau_rate)))
         return {
             "peak_torque": float(tau),
             "peak_velocity": float(qd),
             "peak_jerk": float(jerk),
+            "peak_joint_jerk": peak_qddd,
+            "peak_torque_rate": peak_tau_rate,
             "peak_torque_ratio": float(tau / lim.tau_max),
             "peak_velocity_ratio": float(qd / lim.qd_max) if lim.qd_max else None,
             "peak_jerk_ratio": float(jerk / lim.jerk_max) if lim.jerk_max else None,
+            "peak_joint_jerk_ratio": peak_qddd / lim.joint_jerk_max if lim.joint_jerk_max else None,
+            "peak_torque_rate_ratio": (peak_tau_rate / lim.tau_rate_max
+                                       if lim.tau_rate_max else None),
         }
+
+    def rates(self, columns: dict[str, np.ndarray]):
+        """Joint jerk q⃛ [rad/s³] and torque rate τ̇ [N m/s], each (n, 2), at the samples:
+
+        q⃛ = q_s s⃛ + 3 q_ss ṡ s̈ + q_sss ṡ³,  τ̇ = a2_s ṡ s̈ + a2 s⃛ + a1_s ṡ³ + 2 a1 ṡ s̈ + a0_s ṡ.
+        """
+        s, sd, sdd, sddd = (columns[k][:, None] for k in ("s", "sd", "sdd", "sddd"))
+        c = self.dynamics.at(columns["s"])
+        q_sss = self.dynamics.q_sss(columns["s"])
+        a2_s, a1_s, a0_s = self.dynamics.torque_terms_s(columns["s"])
+        qddd = c.q_s * sddd + 3 * c.q_ss * sd * sdd + q_sss * sd**3
+        tau_rate = (a2_s * sd * sdd + c.a2 * sddd + a1_s * sd**3 + 2 * c.a1 * sd * sdd
+                    + a0_s * sd)
+        return qddd, tau_rate
 
     @property
     def peak_torque_ratio(self) -> float:

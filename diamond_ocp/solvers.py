@@ -47,9 +47,9 @@ def _ipopt(name: str, nlp: dict, max_iter: int):
     return ca.nlpsol(name, "ipopt", nlp, opts)
 
 
-def _cached(kind: str, N: int, max_iter: int):
-    """The built NLP and its Ipopt solver, cached per (kind, N, max_iter)."""
-    key = (kind, N, max_iter)
+def _cached(kind: str, N: int, max_iter: int, extras: tuple = ()):
+    """The built NLP and its Ipopt solver, cached per (kind, N, max_iter, extras)."""
+    key = (kind, N, max_iter, extras)
     if key not in _solver_cache:
         if kind == "convex":
             from .transcription import build_nlp
@@ -58,7 +58,7 @@ def _cached(kind: str, N: int, max_iter: int):
         else:
             from .jerk_transcription import build_jerk_nlp
 
-            nlp = build_jerk_nlp(N)
+            nlp = build_jerk_nlp(N, extras)
         _solver_cache[key] = (nlp, _ipopt(kind, nlp.nlp, max_iter))
     return _solver_cache[key]
 
@@ -151,7 +151,7 @@ RAMP_RESOLUTION = 3   # intervals at least in a jerk ramp from (to) rest at the 
 RAMP_GROWTH = 1.5     # growth of the interval durations away from the ends
 
 
-def time_grid(profile, N: int, ramp_start: float, ramp_end: float):
+def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
     """N+1 nodes equally spaced in time along a profile, refined at the ends: (s_k, t_k).
 
     The jerk transcription resolves time, not length: near rest a grid uniform in s puts
@@ -159,7 +159,9 @@ def time_grid(profile, N: int, ramp_start: float, ramp_end: float):
     to the jerk-limited one to place the nodes. Where the jerk ramp from (to) rest, of
     estimated duration ramp_start (ramp_end) [s], is shorter than RAMP_RESOLUTION uniform
     intervals, the end intervals shrink to ramp/RAMP_RESOLUTION and grow geometrically by
-    RAMP_GROWTH to the uniform duration.
+    RAMP_GROWTH to the uniform duration. The node nearest to each segment joint is moved
+    onto it, so that the jumps of the third path derivative (and of the joint jerk) fall
+    on nodes.
     """
     T = profile.duration
 
@@ -180,7 +182,16 @@ def time_grid(profile, N: int, ramp_start: float, ramp_end: float):
     t[-1] = T
     s = profile.sample(t)[0]
     s[0], s[-1] = profile.s[0], profile.s[-1]
-    return np.maximum.accumulate(s), t
+    s = np.maximum.accumulate(s)
+    if len(joints):
+        dense_t = np.linspace(0.0, T, 40 * N + 1)
+        dense_s = np.maximum.accumulate(profile.sample(dense_t)[0])
+        for sj in joints:
+            k = int(np.argmin(np.abs(s[1:-1] - sj))) + 1
+            if s[k - 1] < sj < s[k + 1]:
+                s[k] = sj
+                t[k] = float(np.interp(sj, dense_s, dense_t))
+    return s, t
 
 
 def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
@@ -207,11 +218,14 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
                         result=exc.result) from None
     J = problem.limits.jerk_max
     cp = convex.profile
-    grid, t_guess = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J)
+    grid, t_guess = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J,
+                              joints=dyn.path.joints[1:-1])
     _, sd, sdd, _ = cp.sample(t_guess)
     h = np.diff(t_guess)
     s_check = cp.sample((t_guess[:-1, None] + h[:, None] * np.array(CHECK_FRACTIONS)).ravel())[0]
-    nlp, solver = _cached("jerk", N, problem.solver.max_iter)
+    extras = tuple(k for k, v in (("joint_jerk", problem.limits.joint_jerk_max),
+                                  ("tau_rate", problem.limits.tau_rate_max)) if v is not None)
+    nlp, solver = _cached("jerk", N, problem.solver.max_iter, extras)
     data = jerk_data(nlp, dyn, grid, sd**2, sdd, h, s_check.reshape(N, -1))
     status, x, stats, f = _call(solver, data)
     _, a, c, h = nlp.split(x)

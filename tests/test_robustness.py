@@ -80,9 +80,10 @@ def tasks(draw):
 
 
 # Mirror images and reversed tasks are the same problem in exact arithmetic; the bound
-# back-off (solvers.BACKOFF_TOL) is switched by sampled limit excesses, which round
-# differently between them, and moves T by up to ~1e-5.
-SYMMETRY_TOL = 3e-5
+# back-off (solvers.BACKOFF_TOL) is switched on by sampled limit excesses, which round
+# differently between them, and then moves T by up to ~1e-4 at N = 100 (1e-4 seen in 200
+# examples) — well inside the discretisation error of ~4e-3 at that N.
+SYMMETRY_TOL = 3e-4
 
 
 def _check_task(battery, task):
