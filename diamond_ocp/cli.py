@@ -62,7 +62,13 @@ def _summary_lines(result) -> list[str]:
         f"peak |tau|/tau_max    {ratio(s['peak_torque_ratio'])}",
         f"peak |qd|/qd_max      {ratio(s['peak_velocity_ratio'])}",
         f"peak |sddd|/jerk_max  {ratio(s['peak_jerk_ratio'])}",
-    ]
+    ] + _active_line(s)
+
+
+def _active_line(s) -> list[str]:
+    frac = s.get("active_constraints", {}).get("fraction_of_samples", {})
+    used = [f"{k} {100 * v:.1f} %" for k, v in frac.items() if v > 0]
+    return [f"active limits     {', '.join(used) if used else 'none'} (share of samples)"]
 
 
 def cmd_solve(args) -> int:

@@ -66,7 +66,9 @@ class PathDynamics:
         s = ca.SX.sym("s")
         f, f_s, f_ss, _ = self.path.casadi_function()(s)
         q, q_s, q_ss, a2, a1, a0, _ = self.model.path_terms(f, f_s, f_ss)
-        self._terms = ca.Function(
+        # CasADi Function s -> (f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0), each (2, 1);
+        # usable symbolically (e.g. in a time-domain transcription)
+        self.terms = ca.Function(
             "terms", [s], [f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0])
         self._torque_terms_s = ca.Function(
             "torque_terms_s", [s], [ca.jacobian(x, s) for x in (a2, a1, a0)])
@@ -81,7 +83,7 @@ class PathDynamics:
     def at(self, s) -> Coefficients:
         """Evaluate every term at the path parameters s (m), shape (n,)."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
-        outs = self._terms(s.reshape(1, -1))
+        outs = self.terms(s.reshape(1, -1))
         arrays = [np.asarray(o).T for o in outs]  # each (n, 2)
         return Coefficients(s, *arrays)
 

@@ -132,14 +132,41 @@ def plot_path_derivatives(result: Result, columns=None):
     return fig
 
 
+def plot_active_constraints(result: Result, columns=None):
+    """Where each limit is active (within ACTIVE_TOL), over time, above ṡ(t)."""
+    plt = _plt()
+    d = columns or result.sample()
+    flags = result.active_flags(d)
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True,
+                                   gridspec_kw={"height_ratios": [1, 1.3]})
+    t = d["t"] * 1e3
+    ax0.plot(t, d["sd"], "C0-")
+    ax0.set_ylabel(r"$\dot s$ [m/s]")
+    ax0.grid(alpha=0.3)
+    dt = np.diff(t, append=t[-1])
+    for row, (name, f) in enumerate(flags.items()):
+        spans = [(t[k], max(dt[k], 1e-6)) for k in np.flatnonzero(f)]
+        ax1.broken_barh(spans, (row - 0.4, 0.8), color=f"C{row % 10}")
+    ax1.set_yticks(range(len(flags)))
+    ax1.set_yticklabels(list(flags))
+    ax1.set_ylim(-0.6, max(len(flags) - 0.4, 0.6))
+    ax1.set_xlabel("time [ms]")
+    ax1.set_title("Active limits (within 0.5 %)", fontsize=10)
+    ax1.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    return fig
+
+
 def save_all(result: Result, out_dir: Path, columns=None) -> list[Path]:
-    """Write path.png, phase_plane.png, joints.png and path_derivatives.png."""
+    """Write path.png, phase_plane.png, joints.png, path_derivatives.png and
+    active_constraints.png."""
     plt = _plt()
     figs = {
         "path.png": plot_path(result),
         "phase_plane.png": plot_phase_plane(result),
         "joints.png": plot_joints(result, columns),
         "path_derivatives.png": plot_path_derivatives(result, columns),
+        "active_constraints.png": plot_active_constraints(result, columns),
     }
     paths = []
     for name, fig in figs.items():

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+ACTIVE_TOL = 5e-3  # a limit counts as active where it is used to within 0.5 %
+
 COLUMNS = ("t", "s", "sd", "sdd", "sddd", "x", "y", "vx", "vy", "ax", "ay",
            "q1", "q2", "qd1", "qd2", "qdd1", "qdd2", "tau1", "tau2")
 
@@ -130,6 +132,43 @@ class Result:
         """max |s⃛| / jerk_max on the resampled trajectory (None without jerk_max)."""
         return self._peaks["peak_jerk_ratio"]
 
+    def active_flags(self, columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Per sample, which of the limits the method enforces are active (within
+        ACTIVE_TOL of their value)."""
+        lim = self.problem.limits
+        d = columns
+        edge = 1 - ACTIVE_TOL
+        flags = {f"tau{i}": np.abs(d[f"tau{i}"]) >= edge * lim.tau_max for i in (1, 2)}
+        if lim.qd_max is not None:
+            flags.update({f"qd{i}": np.abs(d[f"qd{i}"]) >= edge * lim.qd_max for i in (1, 2)})
+        if self.method != "jerk":  # the other methods do not enforce the rate limits
+            return flags
+        if lim.jerk_max is not None:
+            flags["jerk"] = np.abs(d["sddd"]) >= edge * lim.jerk_max
+        if lim.joint_jerk_max is not None or lim.tau_rate_max is not None:
+            qddd, tau_rate = self.rates(d)
+            if lim.joint_jerk_max is not None:
+                flags["joint_jerk"] = np.max(np.abs(qddd), axis=1) >= edge * lim.joint_jerk_max
+            if lim.tau_rate_max is not None:
+                flags["tau_rate"] = np.max(np.abs(tau_rate), axis=1) >= edge * lim.tau_rate_max
+        return flags
+
+    def active_constraints(self, columns: dict[str, np.ndarray] | None = None) -> dict:
+        """Which limit is active where: the fraction of the samples at which each limit is
+        active, and the runs of consecutive samples as intervals in t [s] and s [m]."""
+        d = columns or self.sample()
+        flags = self.active_flags(d)
+        runs = []
+        for name, f in flags.items():
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(int), [0]])))
+            for k0, k1 in zip(edges[::2], edges[1::2]):
+                runs.append({"constraint": name, "t_start": float(d["t"][k0]),
+                             "t_end": float(d["t"][k1 - 1]), "s_start": float(d["s"][k0]),
+                             "s_end": float(d["s"][k1 - 1])})
+        runs.sort(key=lambda r: r["t_start"])
+        return {"fraction_of_samples": {k: float(np.mean(f)) for k, f in flags.items()},
+                "intervals": runs}
+
     def summary(self) -> dict[str, Any]:
         """The content of summary.json (SPEC §7)."""
         out = {
@@ -143,6 +182,7 @@ class Result:
         }
         if self.status.ok:
             out.update(self._peaks)
+            out["active_constraints"] = self.active_constraints()
         else:
             out.update(peak_torque_ratio=None, peak_velocity_ratio=None, peak_jerk_ratio=None)
         out["path_length"] = self.dynamics.length

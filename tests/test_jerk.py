@@ -62,3 +62,59 @@ def test_monotone_in_jerk_max_and_convex_limit(battery):
     assert all(t2 <= t1 * (1 + 3e-4) for t1, t2 in zip(T[:-1], T[1:])), T
     tc = solve(battery, "convex", 200).traversal_time
     assert abs(T[-1] / tc - 1) < 2e-3
+
+
+@pytest.mark.parametrize("name", ["battery",
+                                  pytest.param("unequal_heights", marks=pytest.mark.slow)])
+def test_agrees_with_time_domain_transcription(battery, name):
+    """An independent formulation (tests/time_domain.py: uniform time grid, free T, states
+    s, ṡ, s̈, coefficients at the symbolic s) gives the same optimum to 0.5 %."""
+    from .time_domain import solve_time_domain
+
+    problem = variants(battery)[name]
+    r = solve(problem, "jerk", 200)
+    T_td, status = solve_time_domain(r.dynamics, 200, r)  # 1e-4 from its M = 800 value
+    assert status == "Solve_Succeeded"
+    assert abs(r.traversal_time / T_td - 1) < 5e-3, (r.traversal_time, T_td)
+
+
+def test_optional_joint_jerk_and_torque_rate_limits(battery):
+    """limits.joint_jerk_max and limits.tau_rate_max hold on the 1 kHz trajectory (2 %)."""
+    free = solve(battery, "jerk", 200)
+    peaks = free.summary()
+    for key, peak_key in (("joint_jerk_max", "peak_joint_jerk"),
+                          ("tau_rate_max", "peak_torque_rate")):
+        bound = 0.3 * peaks[peak_key]  # well below what the unconstrained solution uses
+        r = solve(battery.replace(limits={key: bound}), "jerk", 200)
+        s = r.summary()
+        assert s[peak_key] <= bound * 1.02, (key, s[peak_key], bound)
+        assert r.traversal_time > free.traversal_time
+        assert s["peak_torque_ratio"] <= 1.005 and s["peak_jerk_ratio"] <= 1.01
+
+
+def test_third_derivatives_against_finite_differences(battery):
+    from diamond_ocp.coefficients import PathDynamics
+
+    dyn = PathDynamics(battery)
+    s = np.linspace(0.003, dyn.length - 0.003, 37)
+    far = np.min(np.abs(s[:, None] - dyn.path.joints[None, :]), axis=1) > 1e-4
+    s = s[far]
+    h = 1e-6
+    fd = (dyn.at(s + h).q_ss - dyn.at(s - h).q_ss) / (2 * h)
+    np.testing.assert_allclose(dyn.q_sss(s), fd, rtol=1e-4, atol=1e-2)
+    a2_s, a1_s, a0_s = dyn.torque_terms_s(s)
+    cp, cm = dyn.at(s + h), dyn.at(s - h)
+    for exact, name in ((a2_s, "a2"), (a1_s, "a1"), (a0_s, "a0")):
+        fd = (getattr(cp, name) - getattr(cm, name)) / (2 * h)
+        np.testing.assert_allclose(exact, fd, rtol=1e-4, atol=1e-4 * np.max(np.abs(exact)))
+
+
+def test_summary_reports_active_constraints(battery):
+    r = solve(battery, "jerk", 200)
+    act = r.summary()["active_constraints"]
+    frac = act["fraction_of_samples"]
+    assert set(frac) == {"tau1", "tau2", "qd1", "qd2", "jerk"}
+    assert frac["jerk"] > 0.5  # a jerk-dominated motion at jerk_max = 1000 m/s^3
+    for run in act["intervals"]:
+        assert 0 <= run["t_start"] <= run["t_end"] <= r.traversal_time
+        assert run["constraint"] in frac
