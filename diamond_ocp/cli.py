@@ -83,6 +83,9 @@ def cmd_solve(args) -> int:
     except DiamondError:
         discard_outputs(out)
         raise
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, no display
     written = write_outputs(result, out)
     print("\n".join(_summary_lines(result)))
     print(f"wrote {len(written)} files to {out}/")

@@ -10,9 +10,7 @@ from .result import Result
 
 
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
+    # The backend is the caller's choice (inline in a notebook); the CLI selects Agg.
     import matplotlib.pyplot as plt
 
     return plt
@@ -56,7 +54,12 @@ def plot_path(result: Result, ax=None):
     return ax.figure
 
 
-def plot_phase_plane(result: Result, ax=None):
+def plot_phase_plane(result: Result, ax=None, others=()):
+    """MPVC (torque and joint-speed parts) and ṡ(s) of the result (and of ``others``).
+
+    For a phase-plane result the forward and backward integration curves and the
+    switching points are drawn too.
+    """
     from .mpvc import mpvc
 
     plt = _plt()
@@ -71,16 +74,32 @@ def plot_phase_plane(result: Result, ax=None):
     if lim.qd_max is not None:
         ax.plot(c.s, m.sd_vel, "C1-", lw=1, label=r"$\dot s^v_{max}$ (joint speed)")
     ax.plot(c.s, m.sd_max, "k--", lw=0.8, label="MPVC")
-    t = np.linspace(0, result.traversal_time, 2000)
-    s, sd, _, _ = result.profile.sample(t)
-    ax.plot(s, sd, "C0-", lw=2, label=rf"solution ({result.method}, N={result.N})")
+    curves = result.info.get("curves")
+    if curves is not None:
+        top = 1.25 * np.sqrt(np.max(curves.b))
+        ax.plot(curves.s, np.minimum(np.sqrt(curves.b_forward), top), "C2:", lw=1,
+                label="forward (max s̈)")
+        ax.plot(curves.s, np.minimum(np.sqrt(curves.b_backward), top), "C4:", lw=1,
+                label="backward (min s̈)")
+        sw = np.asarray(curves.switches)
+        if len(sw):
+            ax.plot(sw, np.sqrt(np.interp(sw, curves.s, curves.b)), "kx", ms=7,
+                    label="switching points")
+    sd_max = 0.0
+    for k, r in enumerate((result,) + tuple(others)):
+        t = np.linspace(0, r.traversal_time, 2000)
+        s, sd, _, _ = r.profile.sample(t)
+        sd_max = max(sd_max, np.max(sd))
+        ax.plot(s, sd, f"C{[0, 9, 5, 6][k % 4]}-", lw=2 if k == 0 else 1.5,
+                label=f"{r.method}, N={r.N}: T = {r.traversal_time * 1e3:.2f} ms")
+    sd = np.array([sd_max])
     for sj in dyn.path.joints[1:-1]:
         ax.axvline(sj, color="0.8", lw=0.8, zorder=0)
     ax.set_ylim(0, 1.25 * max(np.max(sd), 1e-9))
     ax.set_xlim(0, dyn.length)
     ax.set_xlabel("path parameter s [m]")
     ax.set_ylabel(r"path velocity $\dot s$ [m/s]")
-    ax.set_title(f"Phase plane: T = {result.traversal_time * 1e3:.2f} ms")
+    ax.set_title("Phase plane: maximum path velocity curve and path velocity")
     ax.legend(fontsize=8, loc="upper center", ncol=2)
     ax.grid(alpha=0.3)
     return ax.figure
@@ -177,3 +196,82 @@ def save_all(result: Result, out_dir: Path, columns=None) -> list[Path]:
         tmp.replace(p)
         paths.append(p)
     return paths
+
+
+def plot_convergence(conv: dict, ax=None):
+    """|T_N / T_ref − 1| and solve time against N (analysis.convergence)."""
+    plt = _plt()
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6, 4))
+    ax.loglog(conv["N"], np.abs(conv["error"]) + 1e-16, "o-", label="|T_N / T_ref − 1|")
+    n = conv["N"].astype(float)
+    ax.loglog(n, abs(conv["error"][0]) * (n[0] / n) ** 2, "k:", lw=0.8, label="slope −2")
+    ax.set_xlabel("grid intervals N")
+    ax.set_ylabel("relative error of T [-]")
+    ax.grid(alpha=0.3, which="both")
+    ax2 = ax.twinx()
+    ax2.loglog(conv["N"], conv["solve_time"], "s--", color="C1", label="solve time")
+    ax2.set_ylabel("solve time [s]", color="C1")
+    ax.legend(fontsize=8, loc="lower left")
+    ax.set_title(f"Convergence (T_ref = {conv['reference'] * 1e3:.4f} ms)")
+    return ax.figure
+
+
+def plot_jerk_sweep(sweep: dict, ax=None):
+    """Traversal time against jerk_max (log scale), with the convex time (analysis.jerk_sweep)."""
+    plt = _plt()
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6, 4))
+    ax.semilogx(sweep["jerk_max"], sweep["T"] * 1e3, "o-", label="jerk-limited optimum")
+    ax.axhline(sweep["convex"].traversal_time * 1e3, color="k", ls="--", lw=0.8,
+               label="no jerk limit (convex)")
+    ax.set_xlabel(r"path jerk limit jerk_max [m/s$^3$]")
+    ax.set_ylabel("traversal time [ms]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title("Cost of the jerk limit")
+    return ax.figure
+
+
+def plot_cycle(cycle, rated_torque: float | None = None):
+    """Joint torques over a sorting cycle (loaded move, dwell, empty move, dwell)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    t0 = 0.0
+    for r, dwell, label in ((cycle.loaded, cycle.dwell_place, "loaded"),
+                            (cycle.empty, cycle.dwell_pick, "empty")):
+        d = r.sample()
+        for i in (1, 2):
+            tt = np.concatenate([d["t"], [d["t"][-1] + dwell]]) + t0
+            tau = np.concatenate([d[f"tau{i}"], [d[f"tau{i}"][-1]]])
+            ax.plot(tt * 1e3, tau, f"C{i - 1}-", label=rf"$\tau_{i}$" if label == "loaded" else None)
+        ax.axvspan((t0 + r.traversal_time) * 1e3, (t0 + r.traversal_time + dwell) * 1e3,
+                   color="0.9", zorder=0)
+        t0 += r.traversal_time + dwell
+    lim = cycle.loaded.problem.limits.tau_max
+    for sgn in (1, -1):
+        ax.axhline(sgn * lim, color="k", ls="--", lw=0.8)
+    for i, rms in enumerate(cycle.rms_torque):
+        ax.axhline(rms, color=f"C{i}", ls=":", lw=1, label=rf"RMS $\tau_{i + 1}$ = {rms:.2f} N m")
+    if rated_torque is not None:
+        ax.axhline(rated_torque, color="C3", ls="-.", lw=1, label=f"rated {rated_torque:g} N m")
+    ax.set_xlabel("time [ms] (grey: dwell)")
+    ax.set_ylabel("joint torque [N m]")
+    ax.set_title(f"Sorting cycle: {cycle.cycle_time * 1e3:.1f} ms, "
+                 f"{cycle.cycles_per_minute:.1f} cycles/min")
+    ax.legend(fontsize=8, loc="lower right", ncol=2)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def plot_place_map(pmap: dict, ax=None):
+    """Cycle time over the place position x (analysis.place_map)."""
+    plt = _plt()
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(np.asarray(pmap["place_x"]) * 1e3, pmap["cycle_time"] * 1e3, "o-")
+    ax.set_xlabel("place position x [mm]")
+    ax.set_ylabel("cycle time [ms]")
+    ax.set_title("Cycle time over the conveyor")
+    ax.grid(alpha=0.3)
+    return ax.figure
