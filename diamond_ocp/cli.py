@@ -53,6 +53,8 @@ def _summary_lines(result) -> list[str]:
     def ratio(x):
         return "n/a" if x is None else f"{x:.4f}"
 
+    jerk_note = "" if s["method"] == "jerk" else f" (not enforced by {s['method']})"
+
     return [
         f"method            {s['method']}",
         f"N                 {s['N']}",
@@ -61,7 +63,7 @@ def _summary_lines(result) -> list[str]:
         f"status            {s['status']}",
         f"peak |tau|/tau_max    {ratio(s['peak_torque_ratio'])}",
         f"peak |qd|/qd_max      {ratio(s['peak_velocity_ratio'])}",
-        f"peak |sddd|/jerk_max  {ratio(s['peak_jerk_ratio'])}",
+        f"peak |sddd|/jerk_max  {ratio(s['peak_jerk_ratio'])}{jerk_note}",
     ] + _active_line(s)
 
 

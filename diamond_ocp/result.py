@@ -97,7 +97,10 @@ class Result:
             "peak_torque_rate": peak_tau_rate,
             "peak_torque_ratio": float(tau / lim.tau_max),
             "peak_velocity_ratio": float(qd / lim.qd_max) if lim.qd_max else None,
-            "peak_jerk_ratio": float(jerk / lim.jerk_max) if lim.jerk_max else None,
+            # the phase-plane profile has s'' constant per step, jumping between steps: its
+            # jerk is impulsive, not the 0 of its sddd column, so no finite peak is reported
+            "peak_jerk_ratio": (float(jerk / lim.jerk_max)
+                                if lim.jerk_max and self.method != "phase_plane" else None),
             "peak_joint_jerk_ratio": peak_qddd / lim.joint_jerk_max if lim.joint_jerk_max else None,
             "peak_torque_rate_ratio": (peak_tau_rate / lim.tau_rate_max
                                        if lim.tau_rate_max else None),
