@@ -1,6 +1,7 @@
 """Command line of SPEC §6.
 
     python -m diamond_ocp solve CONFIG [--method convex|jerk|phase_plane] [--N INT] [--out DIR]
+    python -m diamond_ocp bench CONFIG [--out DIR] [--quick]
 
 Exit status: 0 success; 1 infeasible task or solver failure; 2 bad input (config or
 arguments). Expected failures print one line on stderr, never a traceback.
@@ -44,6 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=METHODS, help="planner (default: the config's)")
     p.add_argument("--N", type=_positive_int, help="grid intervals (default: the config's)")
     p.add_argument("--out", help="output directory (default: out/<config stem>/)")
+    b = sub.add_parser("bench", help="compare planners and peers: time, accuracy, speed")
+    b.add_argument("config", help="YAML config (SPEC §5)")
+    b.add_argument("--out", help="output directory (default: out/<config stem>/bench/)")
+    b.add_argument("--quick", action="store_true", help="reduced sweep (for tests)")
     return parser
 
 
@@ -94,11 +99,25 @@ def cmd_solve(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .bench import markdown, run
+    from .config import load_config
+
+    problem = load_config(args.config)
+    out = Path(args.out) if args.out else Path("out") / Path(args.config).stem / "bench"
+    report = run(problem, out, quick=args.quick)
+    print(markdown(report))
+    print(f"wrote bench.json, bench.md, bench_accuracy.png to {out}/")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "solve":
             return cmd_solve(args)
+        if args.command == "bench":
+            return cmd_bench(args)
     except DiamondError as exc:
         print(f"{_PREFIX.get(type(exc), 'error')}: {exc}", file=sys.stderr)
         return exc.exit_status

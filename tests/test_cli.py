@@ -93,3 +93,19 @@ def test_unreachable_point_exit_2(tmp_path, capsys):
     assert main(["solve", str(cfg), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "out of reach of chain 1" in err and "s = 0.0000 m" in err
+
+
+def test_bench_quick_writes_its_files(tmp_path, capsys):
+    """The benchmark on a reduced sweep: the files and their structure, not the timings."""
+    out = tmp_path / "bench"
+    assert main(["bench", str(BATTERY), "--out", str(out), "--quick"]) == 0
+    assert {p.name for p in out.iterdir()} == {"bench.json", "bench.md", "bench_accuracy.png"}
+    rep = json.loads((out / "bench.json").read_text())
+    methods = {r["method"] for r in rep["methods"]}
+    assert {"convex", "jerk", "phase_plane", "s_curve"} <= methods
+    for r in rep["methods"]:
+        if r["traversal_time"] is not None:
+            assert r["traversal_time"] > 0 and r["cold_time"] > 0 and r["warm_time"] > 0
+    assert all(t["met"] in (True, False, None) for t in rep["targets"])
+    assert rep["saving"]["vs_s_curve_convex"] > 0  # the optimum beats the S-curve
+    assert "| convex |" in (out / "bench.md").read_text()

@@ -1,0 +1,238 @@
+"""Benchmark: the planners against the phase-plane baseline, toppra and an industrial
+S-curve — traversal time, accuracy, limit violation at 1 kHz, solve time, memory (issue 5).
+
+    python -m diamond_ocp bench CONFIG [--out DIR]
+
+Timings are wall-clock on this machine: cold = first call with construction (fresh model,
+empty solver cache), warm = median of repeated calls with the built solver reused.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .config import Problem
+from .result import Result
+
+FULL_SWEEP = (25, 50, 100, 200, 400, 800, 1600, 3200)
+QUICK_SWEEP = (25, 50, 100)
+TOPPRA_SWEEP = (200, 800, 3200, 12800)
+ACCURACY_GOAL = 1e-4   # relative T error the "time to accuracy" comparison asks for
+LIMIT_GOAL = 5e-3      # and the largest limit excess at 1 kHz it allows
+
+
+def violation(r: Result) -> float:
+    """Largest relative excess over the limits the method is meant to keep, at 1 kHz."""
+    s = r.summary()
+    ratios = [s["peak_torque_ratio"], s["peak_velocity_ratio"]]
+    if r.method in ("jerk", "s_curve"):
+        ratios.append(s["peak_jerk_ratio"])
+    return max(0.0, max(x for x in ratios if x is not None) - 1.0)
+
+
+def _timed(fn, repeats: int):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return out, statistics.median(times)
+
+
+def _cold_and_warm(make, repeats):
+    from . import solvers
+
+    solvers._solver_cache.clear()
+    t0 = time.perf_counter()
+    r = make()
+    cold = time.perf_counter() - t0
+    r, warm = _timed(make, repeats)
+    return r, cold, warm
+
+
+def _peak_rss_of_solve(config: str, method: str, N: int) -> float:
+    """Peak resident memory [MB] of a fresh process that loads the config and solves."""
+    code = ("import resource, sys\nfrom diamond_ocp import load_config, solve\n"
+            f"solve(load_config({config!r}), method={method!r}, N={N})\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    return int(out.stdout.split()[-1]) / 1024.0
+
+
+def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) -> dict:
+    from .coefficients import PathDynamics
+    from .peers import solve_s_curve, solve_toppra, toppra_available
+    from .phase_plane import solve_phase_plane
+    from .solvers import solve_convex, solve_jerk
+
+    t_start = time.perf_counter()
+    N = problem.solver.N
+    dyn = PathDynamics(problem)
+    nojerk = problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
+    ref_free = solve_phase_plane(nojerk, 400 if quick else 2000, dyn=None).traversal_time
+    has_jerk = problem.limits.jerk_max is not None
+    ref_jerk = solve_jerk(problem, 400 if quick else 800).traversal_time if has_jerk else None
+
+    rows = []
+
+    def add(name, make, ref, note=""):
+        r, cold, warm = _cold_and_warm(make, repeats)
+        rows.append({"method": name, "N": r.N, "traversal_time": r.traversal_time,
+                     "error": r.traversal_time / ref - 1 if ref else None,
+                     "violation": violation(r), "cold_time": cold, "warm_time": warm,
+                     "note": note})
+        return r
+
+    add("convex", lambda: solve_convex(nojerk, N), ref_free)
+    add("phase_plane", lambda: solve_phase_plane(nojerk, N), ref_free, f"{100 * N} Heun steps")
+    if has_jerk:
+        add("jerk", lambda: solve_jerk(problem, N), ref_jerk)
+        rows.append({"method": "phase_plane (jerk)", "N": None, "traversal_time": None,
+                     "error": None, "violation": None, "cold_time": None, "warm_time": None,
+                     "note": "not implemented yet"})
+    if toppra_available():
+        for scheme in ("interpolation", "collocation"):
+            add(f"toppra_{scheme}", lambda s=scheme: solve_toppra(nojerk, N, s), ref_free,
+                "seidel, constant-acceleration output")
+    sc = add("s_curve", lambda: solve_s_curve(problem), ref_jerk or ref_free,
+             "7-segment S-curve, (v, a) by bisection")
+    saving = {"vs_s_curve_convex": 1 - rows[0]["traversal_time"] / sc.traversal_time}
+    if has_jerk:
+        saving["vs_s_curve_jerk"] = 1 - ref_jerk / sc.traversal_time
+
+    # accuracy and solve time against N
+    sweep = []
+    for n in (QUICK_SWEEP if quick else FULL_SWEEP):
+        r, warm = _timed(lambda n=n: solve_convex(nojerk, n), 1 if quick else 3)
+        sweep.append({"method": "convex", "N": n, "error": r.traversal_time / ref_free - 1,
+                      "violation": violation(r), "solve_time": warm})
+    if toppra_available():
+        for scheme in ("interpolation", "collocation"):
+            for n in ((200,) if quick else TOPPRA_SWEEP):
+                r, warm = _timed(lambda n=n, s=scheme: solve_toppra(nojerk, n, s),
+                                 1 if quick else 3)
+                sweep.append({"method": f"toppra_{scheme}", "N": n,
+                              "error": r.traversal_time / ref_free - 1,
+                              "violation": violation(r), "solve_time": warm})
+    conv = [x for x in sweep if x["method"] == "convex" and 100 <= x["N"] <= 1600]
+    exponent = (float(np.polyfit(np.log([x["N"] for x in conv]),
+                                 np.log([x["solve_time"] for x in conv]), 1)[0])
+                if len(conv) >= 2 else None)
+
+    def time_to_accuracy(method, need_limits):
+        ok = [x for x in sweep if x["method"] == method and abs(x["error"]) <= ACCURACY_GOAL
+              and (not need_limits or x["violation"] <= LIMIT_GOAL)]
+        return min((x["solve_time"] for x in ok), default=None)
+
+    tta = {m: time_to_accuracy(m, m != "toppra_collocation")
+           for m in ("convex", "toppra_interpolation", "toppra_collocation")}
+    memory = _peak_rss_of_solve(problem.source, "convex", N) if problem.source else None
+
+    jerk_warm = next((r["warm_time"] for r in rows if r["method"] == "jerk"), None)
+    jerk_cold = next((r["cold_time"] for r in rows if r["method"] == "jerk"), None)
+    targets = [
+        _target("convex warm solve at N = %d" % N, rows[0]["warm_time"], 0.010, "s"),
+        _target("jerk warm solve at N = %d" % N, jerk_warm, 0.100, "s"),
+        _target("jerk cold solve at N = %d" % N, jerk_cold, 0.5, "s"),
+        _target("convex solve-time exponent, N = 100…1600", exponent, 1.2, ""),
+        _target("peak memory of a battery convex solve", memory, 300.0, "MB"),
+        _target("convex time to 1e-4 vs half toppra interpolation's",
+                tta["convex"], None if tta["toppra_interpolation"] is None
+                else 0.5 * tta["toppra_interpolation"], "s"),
+        _target("convex time to 1e-4 vs toppra collocation's", tta["convex"],
+                tta["toppra_collocation"], "s"),
+    ]
+    report = {
+        "machine": {"platform": platform.platform(), "processor": platform.machine(),
+                    "cpus": _cpus(), "python": platform.python_version()},
+        "config": problem.source, "N": N, "reference_time_no_jerk": ref_free,
+        "reference_time_jerk": ref_jerk, "methods": rows, "sweep": sweep,
+        "solve_time_exponent": exponent, "time_to_accuracy": tta, "saving": saving,
+        "peak_memory_mb": memory, "targets": targets,
+        "bench_time": time.perf_counter() - t_start,
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "bench.json").write_text(json.dumps(report, indent=2))
+    (out_dir / "bench.md").write_text(markdown(report))
+    _plot(report, out_dir / "bench_accuracy.png")
+    return report
+
+
+def _cpus():
+    import os
+
+    return os.cpu_count()
+
+
+def _target(name, value, limit, unit):
+    if value is None or limit is None:
+        return {"target": name, "value": value, "limit": limit, "met": None, "unit": unit}
+    return {"target": name, "value": value, "limit": limit, "met": bool(value <= limit),
+            "unit": unit, "by": value / limit}
+
+
+def _fmt(x, spec):
+    return "—" if x is None else format(x, spec)
+
+
+def markdown(rep: dict) -> str:
+    lines = [f"Machine: {rep['machine']['platform']}, {rep['machine']['cpus']} CPUs, "
+             f"Python {rep['machine']['python']}", "",
+             f"Reference T without jerk limit: {rep['reference_time_no_jerk']:.6f} s"
+             + (f"; with jerk limit: {rep['reference_time_jerk']:.6f} s"
+                if rep["reference_time_jerk"] else ""), "",
+             "| method | N | T [s] | error | violation @1 kHz | cold [s] | warm [s] | note |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rep["methods"]:
+        lines.append(
+            f"| {r['method']} | {_fmt(r['N'], 'd')} | {_fmt(r['traversal_time'], '.6f')} | "
+            f"{_fmt(None if r['error'] is None else 100 * r['error'], '+.4f')} % | "
+            f"{_fmt(None if r['violation'] is None else 100 * r['violation'], '.3f')} % | "
+            f"{_fmt(r['cold_time'], '.4f')} | {_fmt(r['warm_time'], '.4f')} | {r['note']} |")
+    lines += ["", "Savings against the S-curve: " + ", ".join(
+        f"{k} {100 * v:.1f} %" for k, v in rep["saving"].items()), "",
+        "| sweep | N | error | violation | solve [s] |", "|---|---|---|---|---|"]
+    for x in rep["sweep"]:
+        lines.append(f"| {x['method']} | {x['N']} | {100 * x['error']:+.5f} % | "
+                     f"{100 * x['violation']:.3f} % | {x['solve_time']:.4f} |")
+    lines += ["", f"Convex solve-time exponent (N = 100…1600): "
+              f"{_fmt(rep['solve_time_exponent'], '.2f')}", "",
+              "| target | measured | limit | met |", "|---|---|---|---|"]
+    for t in rep["targets"]:
+        met = {True: "yes", False: f"no ({_fmt(t.get('by'), '.1f')}×)", None: "n/a"}[t["met"]]
+        lines.append(f"| {t['target']} | {_fmt(t['value'], '.4g')} {t['unit']} | "
+                     f"{_fmt(t['limit'], '.4g')} {t['unit']} | {met} |")
+    lines += ["", f"Benchmark wall time: {rep['bench_time']:.1f} s"]
+    return "\n".join(lines) + "\n"
+
+
+def _plot(rep, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for k, m in enumerate(sorted({x["method"] for x in rep["sweep"]})):
+        pts = [x for x in rep["sweep"] if x["method"] == m]
+        ax.loglog([x["solve_time"] for x in pts], [abs(x["error"]) + 1e-12 for x in pts],
+                  "o-", color=f"C{k}", label=m)
+        for x in pts:
+            ax.annotate(str(x["N"]), (x["solve_time"], abs(x["error"]) + 1e-12), fontsize=7)
+    ax.axhline(ACCURACY_GOAL, color="k", ls=":", lw=0.8)
+    ax.set_xlabel("solve time [s]")
+    ax.set_ylabel("relative error of T [-]")
+    ax.set_title("Accuracy against solve time (labels: N)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)

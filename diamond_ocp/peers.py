@@ -1,0 +1,195 @@
+"""Baselines the benchmark compares against: an industrial S-curve and toppra.
+
+Both read the same path and the same torque coefficients as the planners and produce a
+profile that the same Result/resampling code checks at 1 kHz.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .coefficients import PathDynamics
+from .profile import ConstantAccelerationProfile, ConstantJerkProfile
+from .result import Result, Status
+
+# --- industrial baseline: 7-segment S-curve in s -----------------------------------------
+
+
+def _accel_phase(v, a, j):
+    """Durations (ramp, hold) of a jerk-limited acceleration from rest to speed v."""
+    if v * j >= a * a:
+        return a / j, v / a - a / j
+    return np.sqrt(v / j), 0.0
+
+
+def s_curve(L: float, v: float, a: float, j: float) -> ConstantJerkProfile:
+    """The fastest rest-to-rest motion over L with |ṡ| ≤ v, |s̈| ≤ a, |s⃛| ≤ j (double S).
+
+    If L is too short to reach v, the peak speed is lowered (bisection) until the two
+    symmetric accelerations cover L exactly.
+    """
+
+    def dist(vp):  # distance of accelerating to vp and back to rest, no cruise
+        tj, ta = _accel_phase(vp, a, j)
+        return vp * (2 * tj + ta)  # each half covers vp * T_half / 2 by symmetry
+
+    if dist(v) > L:
+        lo, hi = 0.0, v
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if dist(mid) < L else (lo, mid)
+        v = 0.5 * (lo + hi)
+    tj, ta = _accel_phase(v, a, j)
+    ap = j * tj  # acceleration actually reached
+    tv = max(L - dist(v), 0.0) / v
+    durations = [tj, ta, tj, tv, tj, ta, tj]
+    jerks = [j, 0.0, -j, 0.0, -j, 0.0, j]
+    s, sv, sa = [0.0], [0.0], [0.0]
+    for h, jk in zip(durations, jerks):
+        s0, v0, a0 = s[-1], sv[-1], sa[-1]
+        s.append(s0 + v0 * h + a0 * h**2 / 2 + jk * h**3 / 6)
+        sv.append(v0 + a0 * h + jk * h**2 / 2)
+        sa.append(a0 + jk * h)
+    keep = np.array(durations) > 0
+    idx = np.concatenate([[0], np.flatnonzero(keep) + 1])
+    s = np.array(s)[idx]
+    s[-1] = L
+    sv = np.maximum(np.array(sv)[idx], 0.0)
+    sv[-1] = 0.0
+    sa = np.array(sa)[idx]
+    sa[-1] = 0.0
+    del ap
+    return ConstantJerkProfile(s=s, v=sv, a=sa, h=np.array(durations)[keep])
+
+
+def _feasible(dyn, profile, rate=1000.0, tol=0.0) -> bool:
+    lim = dyn.problem.limits
+    t = np.concatenate([np.arange(0, profile.duration, 1 / rate), [profile.duration]])
+    s, sd, sdd, _ = profile.sample(t)
+    c = dyn.at(s)
+    if np.max(np.abs(c.torque(sdd, sd**2))) > lim.tau_max * (1 + tol):
+        return False
+    if lim.qd_max is not None and np.max(np.abs(c.q_s) * sd[:, None]) > lim.qd_max * (1 + tol):
+        return False
+    return True
+
+
+def solve_s_curve(problem, jerk_max: float | None = None, n_speeds: int = 24,
+                  dyn: PathDynamics | None = None) -> Result:
+    """What a standard controller gets: constant path-speed, -acceleration and -jerk limits,
+    the fastest (v, a) for which torques and joint speeds hold at every 1 kHz sample.
+
+    For each of n_speeds candidate speeds up to the lowest MPVC value the largest feasible
+    acceleration is found by bisection; the fastest of those S-curves is returned.
+    """
+    from .mpvc import mpvc
+
+    t0 = time.perf_counter()
+    dyn = dyn or PathDynamics(problem)
+    lim = problem.limits
+    J = jerk_max or lim.jerk_max or 1e4
+    m = mpvc(dyn.fine, lim.tau_max, lim.qd_max)
+    v_top = float(np.min(m.sd_max[1:-1]))
+    best = None
+    for v in np.linspace(v_top / n_speeds, v_top, n_speeds):
+        lo, hi = 0.0, 200.0
+        if _feasible(dyn, s_curve(dyn.length, v, hi, J)):
+            lo = hi
+        else:
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                if mid > 0 and _feasible(dyn, s_curve(dyn.length, v, mid, J)):
+                    lo = mid
+                else:
+                    hi = mid
+        if lo > 0:
+            prof = s_curve(dyn.length, v, lo, J)
+            if best is None or prof.duration < best[0].duration:
+                best = (prof, v, lo)
+    if best is None:
+        raise RuntimeError("no feasible S-curve found")
+    prof, v, a = best
+    return Result(method="s_curve", N=len(prof.h), status=Status.OPTIMAL,
+                  traversal_time=prof.duration, solve_time=time.perf_counter() - t0,
+                  profile=prof, dynamics=dyn, message=f"v={v:.4g} m/s, a={a:.4g} m/s^2, j={J:g}",
+                  info={"v": v, "a": a, "j": J})
+
+
+# --- toppra with our path and coefficients ----------------------------------------------
+
+
+def toppra_available() -> bool:
+    try:
+        import toppra  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def solve_toppra(problem, N: int, scheme: str = "interpolation",
+                 dyn: PathDynamics | None = None) -> Result:
+    """toppra (seidel solver) on the joint-space path q(s) of our model, with our torque
+    coefficients a2, a1, a0 as its canonical linear constraint and our q'(s) for the joint
+    speed; constant-acceleration output on N uniform grid intervals."""
+    import toppra
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+    from toppra.interpolator import AbstractGeometricPath
+
+    t0 = time.perf_counter()
+    dyn = dyn or PathDynamics(problem)
+    lim = problem.limits
+    L = dyn.length
+
+    class JointPath(AbstractGeometricPath):
+        def __call__(self, ss, order=0):
+            c = dyn.at(np.atleast_1d(ss))
+            out = (c.q, c.q_s, c.q_ss)[order] if order < 3 else dyn.q_sss(np.atleast_1d(ss))
+            return out if np.ndim(ss) else out[0]
+
+        @property
+        def dof(self):
+            return 2
+
+        @property
+        def path_interval(self):
+            return np.array([0.0, L])
+
+    class Torque(constraint.LinearConstraint):
+        def __init__(self, discretization):
+            super().__init__()
+            self.dof = 2
+            self.set_discretization_type(discretization)
+            self.identical = True
+
+        def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+            c = dyn.at(gridpoints)
+            F = np.vstack([np.eye(2), -np.eye(2)])
+            g = np.full(4, lim.tau_max)
+            if self.discretization_type == constraint.DiscretizationType.Collocation:
+                return c.a2, c.a1, c.a0, F, g, None, None
+            return constraint.canlinear_colloc_to_interpolate(
+                c.a2, c.a1, c.a0, F, g, None, None, gridpoints, identical=True)
+
+    disc = (constraint.DiscretizationType.Interpolation if scheme == "interpolation"
+            else constraint.DiscretizationType.Collocation)
+    cons = [Torque(disc)]
+    if lim.qd_max is not None:
+        cons.append(constraint.JointVelocityConstraint(np.array([[-lim.qd_max, lim.qd_max]] * 2)))
+    grid = np.linspace(0.0, L, N + 1)
+    instance = algo.TOPPRA(cons, JointPath(), gridpoints=grid, solver_wrapper="seidel",
+                           parametrizer="ParametrizeConstAccel")
+    out = instance.compute_parameterization(0, 0)
+    sd = out[1]
+    solve_time = time.perf_counter() - t0
+    if sd is None:
+        raise RuntimeError("toppra found no parametrisation")
+    b = np.maximum(np.asarray(sd, dtype=float) ** 2, 0.0)
+    b[[0, -1]] = 0.0
+    prof = ConstantAccelerationProfile.from_nodes(grid, b)
+    del toppra
+    return Result(method=f"toppra_{scheme}", N=N, status=Status.OPTIMAL,
+                  traversal_time=prof.duration, solve_time=solve_time, profile=prof,
+                  dynamics=dyn, message="seidel")
