@@ -60,12 +60,14 @@ def _cold_and_warm(make, repeats):
 
 def _peak_rss_of_solve(config: str, method: str, N: int) -> float:
     """Peak resident memory [MB] of a fresh process that loads the config and solves."""
-    code = ("import resource, sys\nfrom diamond_ocp import load_config, solve\n"
+    # VmHWM of the child's own address space (ru_maxrss would include the parent's RSS,
+    # which Linux carries over the fork)
+    code = ("from diamond_ocp import load_config, solve\n"
             f"solve(load_config({config!r}), method={method!r}, N={N})\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+            "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
-    return int(out.stdout.split()[-1]) / 1024.0
+    return int(out.stdout.split()[-2]) / 1024.0
 
 
 def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) -> dict:

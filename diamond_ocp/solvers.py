@@ -11,15 +11,26 @@ from .config import Problem, check_method, check_N
 from .errors import InfeasibleError, SolverError
 from .result import Result, Status
 
-# Ipopt settings of the convex solve. tol is the NLP error (scaled); the objective is the
-# traversal time in seconds (~0.1–1 s) so 1e-10 keeps T accurate far beyond 1e-6 relative.
+# Ipopt settings. tol is Ipopt's (scaled) NLP error; the objective is the traversal time in
+# seconds (~0.1–1 s). The convex NLP needs 1e-12: at 1e-10 Ipopt stops 1e-4 short of the
+# optimum at N = 3200 (measured). The jerk NLP (JERK_OPTIONS) converges to 1e-5 of its
+# optimum at 1e-10 and takes 4x the iterations at 1e-12; from the convex start, far from
+# jerk-feasible, the monotone barrier strategy with a small initial barrier avoids the long
+# excursions (objective up to 20x the optimum, restoration phases) of the adaptive one:
+# 107 instead of 310 iterations on the battery task. Where it fails (seen at jerk_max =
+# 1e7 m/s³, which leaves the jerk limit almost inactive) the adaptive strategy is tried
+# from the same start (JERK_FALLBACK).
 IPOPT_OPTIONS = {
-    "tol": 1e-10,
-    "acceptable_tol": 1e-7,
+    "tol": 1e-12,
+    "acceptable_tol": 1e-9,
     "mu_strategy": "adaptive",
     "print_level": 0,
     "sb": "yes",
 }
+
+JERK_OPTIONS = {"tol": 1e-10, "mu_strategy": "monotone", "mu_init": 1e-3}
+JERK_FALLBACK = {"tol": 1e-10, "mu_strategy": "adaptive"}
+JERK_PRIMARY_MAX_ITER = 400  # the first attempt gives way to the fallback after this many
 
 _STATUS = {
     "Solve_Succeeded": Status.OPTIMAL,
@@ -29,6 +40,7 @@ _STATUS = {
 }
 
 _solver_cache: dict = {}
+_nlp_cache: dict = {}
 
 # Limits are verified on the continuous trajectory at BACKOFF_SAMPLES points per interval;
 # where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that interval
@@ -42,23 +54,36 @@ def _ipopt(name: str, nlp: dict, max_iter: int):
     import casadi as ca
 
     opts = {"ipopt." + k: v for k, v in IPOPT_OPTIONS.items()}
+    if name == "jerk":
+        opts.update({"ipopt." + k: v for k, v in JERK_OPTIONS.items()})
+    elif name == "jerk_fallback":
+        opts.update({"ipopt." + k: v for k, v in JERK_FALLBACK.items()})
     opts["ipopt.max_iter"] = max_iter
     opts["print_time"] = False
     return ca.nlpsol(name, "ipopt", nlp, opts)
 
 
-def _cached(kind: str, N: int, max_iter: int, extras: tuple = ()):
-    """The built NLP and its Ipopt solver, cached per (kind, N, max_iter, extras)."""
-    key = (kind, N, max_iter, extras)
-    if key not in _solver_cache:
+def _nlp(kind: str, N: int, extras: tuple = ()):
+    """The symbolic NLP of a kind ("convex" or "jerk"), cached per (kind, N, extras)."""
+    key = (kind, N, extras)
+    if key not in _nlp_cache:
         if kind == "convex":
             from .transcription import build_nlp
 
-            nlp = build_nlp(N)
+            _nlp_cache[key] = build_nlp(N)
         else:
             from .jerk_transcription import build_jerk_nlp
 
-            nlp = build_jerk_nlp(N, extras)
+            _nlp_cache[key] = build_jerk_nlp(N, extras)
+    return _nlp_cache[key]
+
+
+def _cached(kind: str, N: int, max_iter: int, extras: tuple = ()):
+    """The NLP and its built Ipopt solver, cached per (kind, N, max_iter, extras); kind
+    "jerk_fallback" is the jerk NLP with the fallback options."""
+    key = (kind, N, max_iter, extras)
+    if key not in _solver_cache:
+        nlp = _nlp("convex" if kind == "convex" else "jerk", N, extras)
         _solver_cache[key] = (nlp, _ipopt(kind, nlp.nlp, max_iter))
     return _solver_cache[key]
 
@@ -225,9 +250,15 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
     s_check = cp.sample((t_guess[:-1, None] + h[:, None] * np.array(CHECK_FRACTIONS)).ravel())[0]
     extras = tuple(k for k, v in (("joint_jerk", problem.limits.joint_jerk_max),
                                   ("tau_rate", problem.limits.tau_rate_max)) if v is not None)
-    nlp, solver = _cached("jerk", N, problem.solver.max_iter, extras)
+    nlp, solver = _cached("jerk", N, min(problem.solver.max_iter, JERK_PRIMARY_MAX_ITER),
+                          extras)
     data = jerk_data(nlp, dyn, grid, sd**2, sdd, h, s_check.reshape(N, -1))
     status, x, stats, f = _call(solver, data)
+    attempts = [(stats["return_status"], int(stats["iter_count"]))]
+    if not status.ok:
+        _, fallback = _cached("jerk_fallback", N, problem.solver.max_iter, extras)
+        status, x, stats, f = _call(fallback, data)
+        attempts.append((stats["return_status"], int(stats["iter_count"])))
     _, a, c, h = nlp.split(x)
     c = np.maximum(c, 0.0)
     c[[0, -1]] = 0.0
@@ -235,7 +266,8 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
     a[[0, -1]] = 0.0
     profile = ConstantJerkProfile(s=grid, v=c, a=a, h=h)
     return _finish("jerk", N, status, profile, stats, t0, dyn, objective=f,
-                   convex_time=convex.traversal_time, convex_iterations=convex.iterations)
+                   convex_time=convex.traversal_time, convex_iterations=convex.iterations,
+                   attempts=attempts)
 
 
 def _check_static(dyn) -> None:
