@@ -33,7 +33,7 @@ def violation(r: Result) -> float:
     """Largest relative excess over the limits the method is meant to keep, at 1 kHz."""
     s = r.summary()
     ratios = [s["peak_torque_ratio"], s["peak_velocity_ratio"]]
-    if r.method in ("jerk", "s_curve"):
+    if r.enforces_jerk or r.method == "s_curve":
         ratios.append(s["peak_jerk_ratio"])
     return max(0.0, max(x for x in ratios if x is not None) - 1.0)
 
@@ -98,9 +98,12 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) 
     add("phase_plane", lambda: solve_phase_plane(nojerk, N), ref_free, f"{100 * N} Heun steps")
     if has_jerk:
         add("jerk", lambda: solve_jerk(problem, N), ref_jerk)
-        rows.append({"method": "phase_plane (jerk)", "N": None, "traversal_time": None,
-                     "error": None, "violation": None, "cold_time": None, "warm_time": None,
-                     "note": "not implemented yet"})
+        from .phase_plane_jerk import solve_phase_plane_jerk
+
+        r = add("phase_plane (jerk)", lambda: solve_phase_plane_jerk(problem, N), ref_jerk,
+                "S-curves between switching points")
+        rows[-1]["method"] = "phase_plane_jerk"
+        del r
     if toppra_available():
         for scheme in ("interpolation", "collocation"):
             add(f"toppra_{scheme}", lambda s=scheme: solve_toppra(nojerk, N, s), ref_free,

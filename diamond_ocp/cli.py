@@ -58,7 +58,7 @@ def _summary_lines(result) -> list[str]:
     def ratio(x):
         return "n/a" if x is None else f"{x:.4f}"
 
-    jerk_note = "" if s["method"] == "jerk" else f" (not enforced by {s['method']})"
+    jerk_note = "" if result.enforces_jerk else f" (not enforced by {s['method']})"
 
     return [
         f"method            {s['method']}",

@@ -81,8 +81,11 @@ def plot_phase_plane(result: Result, ax=None, others=()):
                 label="forward (max s̈)")
         ax.plot(curves.s, np.minimum(np.sqrt(curves.b_backward), top), "C4:", lw=1,
                 label="backward (min s̈)")
-        sw = np.asarray(curves.switches)
-        if len(sw):
+        if result.info.get("jerk_limited"):  # its own switching points, s̈ = 0 there
+            ax.plot(result.info["switches"], result.info["switch_speeds"], "kx", ms=7,
+                    label="switching points (s̈ = 0)")
+        elif len(curves.switches):
+            sw = np.asarray(curves.switches)
             ax.plot(sw, np.sqrt(np.interp(sw, curves.s, curves.b)), "kx", ms=7,
                     label="switching points")
     sd_max = 0.0

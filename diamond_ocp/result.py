@@ -51,6 +51,18 @@ class Result:
     def problem(self):
         return self.dynamics.problem
 
+    @property
+    def impulsive_jerk(self) -> bool:
+        """True where s̈ jumps between steps (the phase-plane profile without jerk limit)."""
+        from .profile import ConstantAccelerationProfile
+
+        return isinstance(self.profile, ConstantAccelerationProfile)
+
+    @property
+    def enforces_jerk(self) -> bool:
+        """Whether the method kept the path-jerk (and optional rate) limits."""
+        return self.method == "jerk" or bool(self.info.get("jerk_limited"))
+
     def sample(self, rate: float | None = None) -> dict[str, np.ndarray]:
         """The columns of trajectory.csv at ``rate`` Hz (default output.sample_rate).
 
@@ -100,7 +112,7 @@ class Result:
             # the phase-plane profile has s'' constant per step, jumping between steps: its
             # jerk is impulsive, not the 0 of its sddd column, so no finite peak is reported
             "peak_jerk_ratio": (float(jerk / lim.jerk_max)
-                                if lim.jerk_max and self.method != "phase_plane" else None),
+                                if lim.jerk_max and not self.impulsive_jerk else None),
             "peak_joint_jerk_ratio": peak_qddd / lim.joint_jerk_max if lim.joint_jerk_max else None,
             "peak_torque_rate_ratio": (peak_tau_rate / lim.tau_rate_max
                                        if lim.tau_rate_max else None),
@@ -144,7 +156,7 @@ class Result:
         flags = {f"tau{i}": np.abs(d[f"tau{i}"]) >= edge * lim.tau_max for i in (1, 2)}
         if lim.qd_max is not None:
             flags.update({f"qd{i}": np.abs(d[f"qd{i}"]) >= edge * lim.qd_max for i in (1, 2)})
-        if self.method != "jerk":  # the other methods do not enforce the rate limits
+        if not self.enforces_jerk:  # convex and phase_plane without jerk do not
             return flags
         if lim.jerk_max is not None:
             flags["jerk"] = np.abs(d["sddd"]) >= edge * lim.jerk_max

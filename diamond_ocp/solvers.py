@@ -302,7 +302,9 @@ def solve(problem: Problem, method: str | None = None, N: int | None = None) -> 
     """Plan the time-optimal trajectory of ``problem`` (SPEC §8).
 
     method: "convex", "jerk" or "phase_plane" (default: the config's solver.method);
-    N: grid intervals (default: the config's solver.N).
+    "phase_plane" is the jerk-limited variant (phase_plane_jerk.py) when limits.jerk_max
+    is set; N: grid intervals (default: the config's solver.N; the phase plane integrates
+    with 100·N steps).
     Raises ConfigError (bad method/N), PathError (path outside the workspace),
     InfeasibleError (no trajectory within the limits) and SolverError (the solver failed;
     ``exc.result`` holds the failed Result).
@@ -313,6 +315,10 @@ def solve(problem: Problem, method: str | None = None, N: int | None = None) -> 
         return solve_convex(problem, N)
     if method == "jerk":
         return solve_jerk(problem, N)
+    if problem.limits.jerk_max is not None:
+        from .phase_plane_jerk import solve_phase_plane_jerk
+
+        return solve_phase_plane_jerk(problem, N)
     from .phase_plane import solve_phase_plane
 
     return solve_phase_plane(problem, N)

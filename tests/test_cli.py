@@ -102,7 +102,7 @@ def test_bench_quick_writes_its_files(tmp_path, capsys):
     assert {p.name for p in out.iterdir()} == {"bench.json", "bench.md", "bench_accuracy.png"}
     rep = json.loads((out / "bench.json").read_text())
     methods = {r["method"] for r in rep["methods"]}
-    assert {"convex", "jerk", "phase_plane", "s_curve"} <= methods
+    assert {"convex", "jerk", "phase_plane", "phase_plane_jerk", "s_curve"} <= methods
     for r in rep["methods"]:
         if r["traversal_time"] is not None:
             assert r["traversal_time"] > 0 and r["cold_time"] > 0 and r["warm_time"] > 0

@@ -1,0 +1,212 @@
+"""Jerk-limited phase-plane planner: the project's own modification of the paper's method
+(the paper's Section 5 is not available). Plain numpy; shares only the path coefficients.
+
+Design, after the feed-rate planners of CNC practice (bidirectional scanning with
+jerk-limited S-curves, e.g. Biagiotti & Melchiorri, *Trajectory Planning for Automatic
+Machines and Robots*, 2008, §3.4) and in the spirit of switching points at zero path
+acceleration:
+
+1. The time-optimal profile without jerk limit, b*(s) (phase_plane.py), is the envelope:
+   nothing faster is admissible.
+2. Switching points are the local minima of b* (the corners' speed dips) and the two ends;
+   at each the motion passes with s̈ = 0 (the ends at rest).
+3. Between two switching points the motion is a jerk-limited double S-curve with s̈ = 0
+   at both ends: jerk ±J ramps to an acceleration A_acc, a cruise at a peak speed v_p, jerk
+   ramps to −A_dec and back to 0 — the jerk-bounded ramps of s̈.
+4. Each segment's (v_p, A_acc, A_dec) is the fastest that keeps every torque and joint speed
+   within its limit on a fine sampling of the segment (searched by bisection); where none
+   exists, the speed at the switching points is lowered and the segment planned again;
+   speeds the jerk limit cannot reach over a segment's length are lowered by forward and
+   backward passes over the switching points.
+
+The result is admissible by construction and check (never faster than the jerk-limited
+optimum) but not optimal: the acceleration is constant on each ramp plateau where the
+optimum would follow the torque limit, and s̈ = 0 is imposed at the switching points.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .coefficients import PathDynamics
+from .phase_plane import STEPS_PER_INTERVAL, phase_plane_curves
+from .profile import ConstantJerkProfile
+from .result import Result, Status
+
+CHECK_RATE = 4000.0   # Hz: sampling of the feasibility check of each segment
+SPEED_BACKOFF = 0.97  # factor on a switching-point speed when no segment plan is feasible
+A_MAX_SEARCH = 400.0  # m/s²: upper end of the acceleration bisection
+
+
+def _ramp(dv: float, A: float, J: float):
+    """(ramp time, plateau time, reached acceleration) to change speed by dv ≥ 0 with
+    s̈ from 0 to 0 under |s̈| ≤ A, |s⃛| ≤ J."""
+    if dv <= 0:
+        return 0.0, 0.0, 0.0
+    if dv * J >= A * A:
+        return A / J, dv / A - A / J, A
+    tj = np.sqrt(dv / J)
+    return tj, 0.0, J * tj
+
+
+def _distance(v0, vp, v1, A_acc, A_dec, J):
+    tj1, tp1, _ = _ramp(vp - v0, A_acc, J)
+    tj2, tp2, _ = _ramp(vp - v1, A_dec, J)
+    return 0.5 * (v0 + vp) * (2 * tj1 + tp1) + 0.5 * (vp + v1) * (2 * tj2 + tp2)
+
+
+def segment_pieces(D, v0, v1, v_cap, A_acc, A_dec, J):
+    """Durations and jerks of the fastest double S over D from v0 to v1 (s̈ = 0 at both
+    ends), peak speed ≤ v_cap; None if v0 → v1 does not fit in D."""
+    lo = max(v0, v1)
+    if _distance(v0, lo, v1, A_acc, A_dec, J) > D * (1 + 1e-12):
+        return None
+    if _distance(v0, v_cap, v1, A_acc, A_dec, J) <= D:
+        vp = v_cap
+    else:
+        hi = v_cap
+        for _ in range(100):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _distance(v0, mid, v1, A_acc, A_dec, J) <= D else (lo, mid)
+        vp = lo
+    tj1, tp1, _ = _ramp(vp - v0, A_acc, J)
+    tj2, tp2, _ = _ramp(vp - v1, A_dec, J)
+    tc = max(D - _distance(v0, vp, v1, A_acc, A_dec, J), 0.0) / vp if vp > 0 else 0.0
+    durations = [tj1, tp1, tj1, tc, tj2, tp2, tj2]
+    jerks = [J, 0.0, -J, 0.0, -J, 0.0, J]
+    return [(h, j) for h, j in zip(durations, jerks) if h > 0]
+
+
+def _integrate(s0, v0, pieces):
+    """Node arrays (s, v, a) and durations h of constant-jerk pieces from (s0, v0, 0)."""
+    s, v, a = [s0], [v0], [0.0]
+    for h, j in pieces:
+        s.append(s[-1] + v[-1] * h + a[-1] * h**2 / 2 + j * h**3 / 6)
+        v.append(v[-1] + a[-1] * h + j * h**2 / 2)
+        a.append(a[-1] + j * h)
+    return np.array(s), np.array(v), np.array(a), np.array([h for h, _ in pieces])
+
+
+def _feasible(dyn, s0, v0, pieces, s1) -> bool:
+    lim = dyn.problem.limits
+    s, v, a, h = _integrate(s0, v0, pieces)
+    s[-1] = s1
+    prof = ConstantJerkProfile(s=s, v=np.maximum(v, 0.0), a=a, h=h)
+    t = np.linspace(0.0, prof.duration, max(int(prof.duration * CHECK_RATE), 8) + 1)
+    ss, sd, sdd, _ = prof.sample(t)
+    c = dyn.at(ss)
+    if np.max(np.abs(c.torque(sdd, sd**2))) > lim.tau_max:
+        return False
+    return lim.qd_max is None or np.max(np.abs(c.q_s) * sd[:, None]) <= lim.qd_max
+
+
+def _plan_segment(dyn, s0, s1, v0, v1, v_cap, J):
+    """The fastest feasible pieces for one segment, or None."""
+    D = s1 - s0
+
+    def best_for(A_acc, A_dec):
+        pieces = segment_pieces(D, v0, v1, v_cap, A_acc, A_dec, J)
+        if pieces is None:
+            return None
+        if _feasible(dyn, s0, v0, pieces, s1):
+            return pieces
+        # lower the peak speed until feasible (or down to the boundary speeds)
+        lo, hi = max(v0, v1), _peak(pieces, v0)
+        found = None
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            p = segment_pieces(D, v0, v1, mid, A_acc, A_dec, J)
+            if p is not None and _feasible(dyn, s0, v0, p, s1):
+                found, lo = p, mid
+            else:
+                hi = mid
+        return found
+
+    def duration(p):
+        return sum(h for h, _ in p)
+
+    best = None
+    for A in np.geomspace(A_MAX_SEARCH, 1.0, 14):
+        p = best_for(A, A)
+        if p is not None and (best is None or duration(p) < duration(best)):
+            best = p
+    return best
+
+
+def _peak(pieces, v0):
+    v, a, top = v0, 0.0, v0
+    for h, j in pieces:
+        v, a = v + a * h + j * h**2 / 2, a + j * h
+        top = max(top, v)
+    return top
+
+
+def switching_points(s, b):
+    """Indices of the local minima of b* inside the path (the speed dips), ends excluded."""
+    inner = np.flatnonzero((b[1:-1] < b[:-2]) & (b[1:-1] <= b[2:])) + 1
+    return inner[b[inner] > 0]
+
+
+def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> Result:
+    from .errors import InfeasibleError
+
+    t0 = time.perf_counter()
+    dyn = dyn or PathDynamics(problem)
+    J = problem.limits.jerk_max
+    curves, _ = phase_plane_curves(dyn, STEPS_PER_INTERVAL * N)
+    s_f, b = curves.s, curves.b
+    idx = switching_points(s_f, b)
+    s_sw = np.concatenate([[0.0], s_f[idx], [dyn.length]])
+    v_sw = np.concatenate([[0.0], np.sqrt(b[idx]), [0.0]])
+    seg_cap = [float(np.sqrt(np.max(b[(s_f >= a) & (s_f <= c)])))
+               for a, c in zip(s_sw[:-1], s_sw[1:])]
+    plans = None
+    for _ in range(200):
+        # forward and backward passes: a jerk-limited change of speed must fit each segment
+        for k in range(len(s_sw) - 1):
+            D = s_sw[k + 1] - s_sw[k]
+            while segment_pieces(D, v_sw[k], v_sw[k + 1], max(seg_cap[k], v_sw[k], v_sw[k + 1]),
+                                 A_MAX_SEARCH, A_MAX_SEARCH, J) is None:
+                hi_k = k + 1 if v_sw[k + 1] > v_sw[k] else k
+                v_sw[hi_k] *= SPEED_BACKOFF
+        plans = []
+        for k in range(len(s_sw) - 1):
+            cap = max(seg_cap[k], v_sw[k], v_sw[k + 1])
+            p = _plan_segment(dyn, s_sw[k], s_sw[k + 1], v_sw[k], v_sw[k + 1], cap, J)
+            if p is None:
+                # lower the faster interior end of the segment and start again
+                ends = [i for i in (k, k + 1) if 0 < i < len(s_sw) - 1]
+                if not ends:
+                    raise InfeasibleError(
+                        "phase_plane: no jerk-limited S-curve fits between s = "
+                        f"{s_sw[k]:.4f} and {s_sw[k + 1]:.4f} m", s=float(s_sw[k]))
+                i = max(ends, key=lambda i: v_sw[i])
+                v_sw[i] *= SPEED_BACKOFF
+                plans = None
+                break
+            plans.append(p)
+        if plans is not None:
+            break
+    if plans is None:
+        raise InfeasibleError("phase_plane: the jerk-limited planner did not find a plan")
+    S, V, A, H = [], [], [], []
+    for k, p in enumerate(plans):
+        s, v, a, h = _integrate(s_sw[k], v_sw[k], p)
+        s[-1] = s_sw[k + 1]
+        S.append(s if k == 0 else s[1:])
+        V.append(v if k == 0 else v[1:])
+        A.append(a if k == 0 else a[1:])
+        H.append(h)
+    v = np.maximum(np.concatenate(V), 0.0)
+    v[-1] = 0.0
+    a = np.concatenate(A)
+    a[-1] = 0.0
+    prof = ConstantJerkProfile(s=np.concatenate(S), v=v, a=a, h=np.concatenate(H))
+    return Result(method="phase_plane", N=N, status=Status.OPTIMAL,
+                  traversal_time=prof.duration, solve_time=time.perf_counter() - t0,
+                  profile=prof, dynamics=dyn,
+                  message=f"jerk-limited S-curves between {len(s_sw)} switching points",
+                  info={"switches": s_sw.tolist(), "switch_speeds": v_sw.tolist(),
+                        "curves": curves, "jerk_limited": True})

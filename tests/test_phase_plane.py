@@ -1,0 +1,99 @@
+"""Phase-plane baseline (issue 3): switching-point logic on a built case, and the
+jerk-limited variant against the jerk-limited optimum."""
+
+import numpy as np
+import pytest
+
+from diamond_ocp.coefficients import Coefficients
+from diamond_ocp.mpvc import torque_b_max, velocity_b_max
+from diamond_ocp.phase_plane import phase_plane_curves, solve_phase_plane
+from diamond_ocp.solvers import solve, solve_convex
+
+from .conftest import variants
+from .fakes import ConstantDynamics
+
+
+class BuiltCase(ConstantDynamics):
+    """Coefficients built to have a zero-inertia point (a2_1 = 0 at s = 0.5) where a bump of
+    a1_1 makes the torque MPVC dip so that the profile must touch it (a singular/tangent
+    switching point), and a joint-speed limit that binds near s = 0.25.
+    """
+
+    def at(self, s):
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        n = len(s)
+        a2 = np.column_stack([np.cos(np.pi * s / self.L), np.full(n, 0.8)])
+        g = lambda c, w: np.exp(-(((s - c * self.L) / (w * self.L)) ** 2))  # noqa: E731
+        a1 = np.column_stack([0.6 + 3 * g(0.5, 0.05),
+                              0.3 * np.sin(2 * np.pi * s / self.L) + 4 * g(0.75, 0.03)])
+        a0 = np.column_stack([0.1 * np.ones(n), -0.1 * np.ones(n)])
+        bump = 1 + 3 * np.exp(-(((s - 0.25 * self.L) / (0.04 * self.L)) ** 2))
+        q_s = np.column_stack([bump, np.ones(n)])
+        f = np.column_stack([s, np.full(n, -0.7)])
+        z = np.zeros((n, 2))
+        return Coefficients(s=s, f=f, f_s=np.tile([1.0, 0.0], (n, 1)), f_ss=z, q=z,
+                            q_s=q_s, q_ss=z, a2=a2, a1=a1, a0=a0)
+
+
+@pytest.fixture(scope="module")
+def built(battery):
+    problem = battery.replace(limits={"tau_max": 1.0, "qd_max": 1.5, "jerk_max": None},
+                              solver={"method": "convex"})
+    return problem, BuiltCase(problem, L=1.0, m=1.0, k=1.0)
+
+
+def test_built_case_has_the_three_features(built):
+    problem, dyn = built
+    c = dyn.at(np.linspace(0, 1, 20001))
+    b_tau, ok = torque_b_max(c, problem.limits.tau_max)
+    assert np.all(ok)
+    assert np.any(np.abs(c.a2[:, 0]) < 1e-3)  # zero inertia of joint 1 at s = 0.5
+    assert np.isfinite(b_tau[10000]) and b_tau[10000] > 0  # a2_1 = 0 still bounds b there
+    curves, cc = phase_plane_curves(dyn, 20000)
+    b = curves.b
+    b_vel = velocity_b_max(cc, problem.limits.qd_max)
+    b_tau_pp, _ = torque_b_max(cc, problem.limits.tau_max)
+    on_vel = np.abs(b / b_vel - 1) < 1e-9
+    assert np.any(on_vel[(curves.s > 0.2) & (curves.s < 0.3)])  # rides the speed limit
+    # around the zero-inertia point the profile touches the torque MPVC and switches
+    near = (curves.s > 0.45) & (curves.s < 0.55)
+    assert np.max(b[near] / b_tau_pp[near]) > 1 - 1e-6
+    assert np.min(np.abs(np.asarray(curves.switches) - 0.5)) < 0.01
+
+
+def test_switching_logic_against_the_optimiser(built):
+    """The phase-plane minimum of forward and backward curves agrees with the convex NLP on
+    the built case, and its profile keeps the limits at every step."""
+    problem, dyn = built
+    pp = solve_phase_plane(problem, 200, dyn=dyn)
+    cx = solve_convex(problem, 800, dyn=dyn)
+    assert abs(pp.traversal_time / cx.traversal_time - 1) < 2e-3
+    d = pp.sample(20000)
+    assert np.max(np.abs([d["tau1"], d["tau2"]])) <= 1.005
+    assert np.max(np.abs([d["qd1"], d["qd2"]])) <= 1.5 * 1.005
+
+
+@pytest.fixture(scope="module")
+def jerk_cases(battery):
+    v = variants(battery)
+    return {k: v[k] for k in ("battery", "unequal_heights", "arm_through_pi")}
+
+
+def test_jerk_limited_phase_plane(jerk_cases):
+    """Every limit at every 1 kHz row, s'' = 0 at the ends, and T between the jerk-limited
+    optimum (minus 0.5 %) and 10 % above it."""
+    for name, problem in jerk_cases.items():
+        r = solve(problem, "phase_plane", 200)
+        assert r.info.get("jerk_limited")
+        opt = solve(problem, "jerk", 200).traversal_time
+        assert opt * (1 - 5e-3) <= r.traversal_time <= opt * 1.10, (name, r.traversal_time, opt)
+        d = r.sample()
+        lim = problem.limits
+        assert np.max(np.abs([d["tau1"], d["tau2"]])) <= lim.tau_max * 1.005, name
+        assert np.max(np.abs([d["qd1"], d["qd2"]])) <= lim.qd_max * 1.005, name
+        assert np.max(np.abs(d["sddd"])) <= lim.jerk_max * 1.01, name
+        fd = np.diff(d["sdd"]) / np.diff(d["t"])
+        assert np.max(np.abs(fd)) <= lim.jerk_max * 1.02, name
+        assert abs(d["sdd"][0]) < 1e-9 and abs(d["sdd"][-1]) < 1e-9
+        assert abs(d["sd"][0]) < 1e-9 and abs(d["sd"][-1]) < 1e-9
+        np.testing.assert_allclose([d["x"][-1], d["y"][-1]], problem.path.place, atol=1e-9)
