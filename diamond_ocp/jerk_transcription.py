@@ -40,7 +40,8 @@ import casadi as ca
 import numpy as np
 
 from .coefficients import PathDynamics
-from .transcription import velocity_bound
+from .mpvc import velocity_b_max
+from .transcription import NLPData
 
 H_FLOOR = 1e-7  # s: lower bound of an interval duration, keeps s⃛ = Δa/h finite
 LEFT_LIMIT = 1e-12  # relative offset that evaluates a coefficient just left of a node
@@ -139,19 +140,8 @@ def build_jerk_nlp(N: int, extras: tuple = ()) -> JerkNLP:
     return JerkNLP(N=N, nlp=nlp, extras=tuple(extras))
 
 
-@dataclass(frozen=True)
-class JerkData:
-    grid: np.ndarray
-    p: np.ndarray
-    lbx: np.ndarray
-    ubx: np.ndarray
-    lbg: np.ndarray
-    ubg: np.ndarray
-    x0: np.ndarray
-
-
 def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0,
-              s_check) -> JerkData:
+              s_check) -> NLPData:
     """Parameters, bounds and initial guess.
 
     b0, a0: (N+1,) node values and h0: (N,) durations of the starting guess; s_check: (N, P)
@@ -175,7 +165,7 @@ def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0,
                         cols(c.a2), cols(c.a1), cols(c.a0), cols(d[0]), cols(d[1]),
                         cols(d[2])])
     inf = np.inf
-    ub_b = velocity_bound(nodes, lim.qd_max)
+    ub_b = velocity_b_max(nodes, lim.qd_max)
     ub_b[[0, -1]] = 0.0
     lb_a = np.full(N + 1, -inf)
     ub_a = np.full(N + 1, inf)
@@ -205,7 +195,7 @@ def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0,
     lbg, ubg = np.concatenate(lbg), np.concatenate(ubg)
     b0 = np.maximum(b0, 0.0)
     x0 = np.clip(np.concatenate([b0, a0, np.sqrt(b0), h0]), lbx, ubx)
-    return JerkData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0)
+    return NLPData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0)
 
 
 def rate_coefficients(dyn: PathDynamics, kind: str, s: np.ndarray) -> list[np.ndarray]:

@@ -13,8 +13,21 @@ import numpy as np
 B_FLOOR = 0.0  # m^2/s^2: solver round-off below zero in b = ṡ² is clipped to this
 
 
+class _Timed:
+    """Node times and duration from the interval durations ``dt`` of a profile."""
+
+    @property
+    def t(self) -> np.ndarray:
+        """Time at the nodes [s], (N+1,)."""
+        return np.concatenate([[0.0], np.cumsum(self.dt)])
+
+    @property
+    def duration(self) -> float:
+        return float(np.sum(self.dt))
+
+
 @dataclass(frozen=True)
-class ConstantAccelerationProfile:
+class ConstantAccelerationProfile(_Timed):
     """b = ṡ² piecewise linear in s, so s̈ is constant on each interval (s(t) quadratic).
 
     s: (N+1,) nodes [m]; b: (N+1,) ṡ² at the nodes [m²/s²]. On interval k,
@@ -39,14 +52,6 @@ class ConstantAccelerationProfile:
         with np.errstate(divide="ignore"):
             return 2 * np.diff(self.s) / (np.sqrt(self.b[:-1]) + np.sqrt(self.b[1:]))
 
-    @property
-    def t(self) -> np.ndarray:
-        """Time at the nodes [s], (N+1,)."""
-        return np.concatenate([[0.0], np.cumsum(self.dt)])
-
-    @property
-    def duration(self) -> float:
-        return float(np.sum(self.dt))
 
     def sample(self, t: np.ndarray):
         """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
@@ -97,7 +102,7 @@ def _linear_motion(t, v0, a0, kappa):
 
 
 @dataclass(frozen=True)
-class LinearAccelerationProfile:
+class LinearAccelerationProfile(_Timed):
     """s̈ piecewise linear and continuous in s, so b = ṡ² is piecewise quadratic (C¹).
 
     s, b, a: (N+1,) nodes [m], ṡ² [m²/s²], s̈ [m/s²], with b_{k+1} = b_k + Δs_k (a_k + a_{k+1})
@@ -136,13 +141,6 @@ class LinearAccelerationProfile:
     def kappa(self) -> np.ndarray:
         return np.diff(self.a) / np.diff(self.s)
 
-    @property
-    def t(self) -> np.ndarray:
-        return np.concatenate([[0.0], np.cumsum(self.dt)])
-
-    @property
-    def duration(self) -> float:
-        return float(np.sum(self.dt))
 
     def sample(self, t: np.ndarray):
         """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
@@ -216,7 +214,7 @@ def _project_accelerations(s, b, a):
 
 
 @dataclass(frozen=True)
-class ConstantJerkProfile:
+class ConstantJerkProfile(_Timed):
     """s⃛ constant on each interval: s(t) is a cubic between the nodes (jerk transcription).
 
     s, v, a: (N+1,) nodes [m], ṡ [m/s], s̈ [m/s²]; h: (N,) interval durations [s]. On
@@ -243,13 +241,6 @@ class ConstantJerkProfile:
     def dt(self) -> np.ndarray:
         return self.h
 
-    @property
-    def t(self) -> np.ndarray:
-        return np.concatenate([[0.0], np.cumsum(self.h)])
-
-    @property
-    def duration(self) -> float:
-        return float(np.sum(self.h))
 
     def sample(self, t: np.ndarray):
         """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""

@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .coefficients import Coefficients, PathDynamics
+from .coefficients import PathDynamics
+from .mpvc import velocity_b_max
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,7 @@ def build_nlp(N: int) -> TimeOptimalNLP:
 
 @dataclass(frozen=True)
 class NLPData:
-    """Numbers for one solve: parameters, bounds and an initial guess."""
+    """Numbers for one solve (either transcription): parameters, bounds, initial guess."""
 
     grid: np.ndarray   # (N+1,) m
     p: np.ndarray
@@ -84,17 +85,6 @@ class NLPData:
     lbg: np.ndarray
     ubg: np.ndarray
     x0: np.ndarray
-    nodes: Coefficients
-    mids: Coefficients
-
-
-def velocity_bound(c: Coefficients, qd_max: float | None) -> np.ndarray:
-    """b ≤ q̇_max² / max_i q'_i² at the given points [m²/s²] (inf without a limit)."""
-    if qd_max is None:
-        return np.full(len(c.s), np.inf)
-    qs2 = np.max(c.q_s**2, axis=1)
-    with np.errstate(divide="ignore"):
-        return np.where(qs2 > 0, qd_max**2 / qs2, np.inf)
 
 
 def nlp_data(nlp: TimeOptimalNLP, dyn: PathDynamics, grid: np.ndarray,
@@ -110,7 +100,7 @@ def nlp_data(nlp: TimeOptimalNLP, dyn: PathDynamics, grid: np.ndarray,
                         (mids.q_s**2).ravel("F")])
     inf = np.inf
     qd2 = limits.qd_max**2 if limits.qd_max is not None else inf
-    ub_b = velocity_bound(nodes, limits.qd_max)
+    ub_b = velocity_b_max(nodes, limits.qd_max)
     ub_b[[0, -1]] = 0.0  # rest to rest
     lbx = np.concatenate([np.zeros(N + 1), np.full(N + 1, -inf), np.zeros(2 * N + 1)])
     ubx = np.concatenate([ub_b, np.full(N + 1, inf), np.sqrt(ub_b), np.full(N, inf)])
@@ -120,7 +110,7 @@ def nlp_data(nlp: TimeOptimalNLP, dyn: PathDynamics, grid: np.ndarray,
     ubg = [np.zeros(N), np.full(n_tau, tm), np.full(2 * N, qd2), np.zeros(2 * N + 1)]
     x0 = np.clip(x_guess, lbx, ubx)
     return NLPData(grid=grid, p=np.asarray(p), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg),
-                   ubg=np.concatenate(ubg), x0=x0, nodes=nodes, mids=mids)
+                   ubg=np.concatenate(ubg), x0=x0)
 
 
 def guess_from_nodes(grid: np.ndarray, b: np.ndarray, a: np.ndarray | None = None):
@@ -164,4 +154,4 @@ def tighten(nlp: TimeOptimalNLP, data: NLPData, tau_excess: np.ndarray,
     ubx[: N + 1] *= node_shrink
     ubx[2 * N + 2: 3 * N + 3] *= np.sqrt(node_shrink)
     return NLPData(grid=data.grid, p=data.p, lbx=data.lbx, ubx=ubx, lbg=lbg, ubg=ubg,
-                   x0=np.clip(x0, data.lbx, ubx), nodes=data.nodes, mids=data.mids)
+                   x0=np.clip(x0, data.lbx, ubx))
