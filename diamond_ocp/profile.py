@@ -25,6 +25,12 @@ class _Timed:
     def duration(self) -> float:
         return float(np.sum(self.dt))
 
+    def _locate(self, t: np.ndarray):
+        """Interval index k of each time t and the time into it, clipped to [0, dt_k]."""
+        tn = self.t
+        k = np.clip(np.searchsorted(tn, t, side="right") - 1, 0, len(self.s) - 2)
+        return k, np.clip(t - tn[k], 0.0, self.dt[k])
+
 
 @dataclass(frozen=True)
 class ConstantAccelerationProfile(_Timed):
@@ -56,9 +62,7 @@ class ConstantAccelerationProfile(_Timed):
     def sample(self, t: np.ndarray):
         """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
         t = np.asarray(t, dtype=float)
-        tn = self.t
-        k = np.clip(np.searchsorted(tn, t, side="right") - 1, 0, len(self.s) - 2)
-        tau = t - tn[k]
+        k, tau = self._locate(t)
         v0 = np.sqrt(self.b[k])
         a = self.a[k]
         sd = np.maximum(v0 + a * tau, 0.0)
@@ -145,9 +149,7 @@ class LinearAccelerationProfile(_Timed):
     def sample(self, t: np.ndarray):
         """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
         t = np.asarray(t, dtype=float)
-        tn = self.t
-        k = np.clip(np.searchsorted(tn, t, side="right") - 1, 0, len(self.s) - 2)
-        tau = np.clip(t - tn[k], 0.0, self.dt[k])
+        k, tau = self._locate(t)
         kappa = self.kappa[k]
         forward = self.b[k] <= self.b[k + 1]
         ds = self.s[k + 1] - self.s[k]
@@ -245,9 +247,7 @@ class ConstantJerkProfile(_Timed):
     def sample(self, t: np.ndarray):
         """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
         t = np.asarray(t, dtype=float)
-        tn = self.t
-        k = np.clip(np.searchsorted(tn, t, side="right") - 1, 0, len(self.s) - 2)
-        tau = np.clip(t - tn[k], 0.0, self.h[k])
+        k, tau = self._locate(t)
         j = self.jerk[k]
         v0, a0 = self.v[k], self.a[k]
         s = np.clip(self.s[k] + v0 * tau + a0 * tau**2 / 2 + j * tau**3 / 6,

@@ -22,6 +22,17 @@ from .test_cli import write_config
     (lambda d: d["solver"].update(max_iter=3), 1, "status max_iter"),
     (lambda d: d["solver"].update(method="simplex"), 2, "allowed: convex, jerk, phase_plane"),
     (lambda d: d["path"].update(lift=0.01), 2, "must not exceed path.lift"),
+    (lambda d: d["path"].update(corner=0.2, lift=0.3), 2, "2*corner <= |place.x - pick.x|"),
+    (lambda d: d["path"].update(place=[0.1525, -0.70]), 2, "below the horizontal segment"),
+    (lambda d: d["path"].update(place=[-0.1525, -0.72]), 2, "must differ from path.pick"),
+    (lambda d: d["path"].update(pick=[0.05, -0.30], place=[0.2, -0.30], lift=0.01,
+                                corner=0.005), 2, "out of reach of chain"),  # too close
+    (lambda d: d["robot"].pop("m_arm"), 2, "robot.m_arm: missing"),
+    (lambda d: d["robot"].update(colour="red"), 2, "robot.colour: unknown key"),
+    (lambda d: d["robot"].update(l1="0.25 m"), 2, "robot.l1 = '0.25 m': must be a number"),
+    (lambda d: d["robot"].update(I_arm=0), 2, "robot.I_arm = 0: must be positive"),
+    (lambda d: d["limits"].update(jerk_max=-1000), 2, "limits.jerk_max = -1000: must be positive"),
+    (lambda d: d["solver"].update(N=0), 2, "solver.N = 0: must be at least 2"),
 ])
 def test_cli_failures(tmp_path, capsys, edit, status, fragment):
     cfg = write_config(tmp_path, edit)
@@ -31,6 +42,20 @@ def test_cli_failures(tmp_path, capsys, edit, status, fragment):
     assert fragment in err, err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not (out / "trajectory.csv").exists()
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("robot:\n  l1: [0.25\n", "YAML does not parse at line"),
+    ("", "the config file is empty"),
+    ("- just\n- a list\n", "config = ['just', 'a list']: must be a mapping"),
+])
+def test_cli_unreadable_config(tmp_path, capsys, text, fragment):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text)
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out" / "trajectory.csv").exists()
 
 
 def test_solver_error_carries_the_failed_result(battery):
