@@ -71,14 +71,12 @@ def _peak_rss_of_solve(config: str, method: str, N: int) -> float:
 
 
 def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) -> dict:
-    from .coefficients import PathDynamics
     from .peers import solve_s_curve, solve_toppra, toppra_available
     from .phase_plane import solve_phase_plane
     from .solvers import solve_convex, solve_jerk
 
     t_start = time.perf_counter()
     N = problem.solver.N
-    dyn = PathDynamics(problem)
     nojerk = problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
     ref_free = solve_phase_plane(nojerk, 400 if quick else 2000, dyn=None).traversal_time
     has_jerk = problem.limits.jerk_max is not None
@@ -100,10 +98,8 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) 
         add("jerk", lambda: solve_jerk(problem, N), ref_jerk)
         from .phase_plane_jerk import solve_phase_plane_jerk
 
-        r = add("phase_plane (jerk)", lambda: solve_phase_plane_jerk(problem, N), ref_jerk,
-                "S-curves between switching points")
-        rows[-1]["method"] = "phase_plane_jerk"
-        del r
+        add("phase_plane_jerk", lambda: solve_phase_plane_jerk(problem, N), ref_jerk,
+            "S-curves between switching points")
     if toppra_available():
         for scheme in ("interpolation", "collocation"):
             add(f"toppra_{scheme}", lambda s=scheme: solve_toppra(nojerk, N, s), ref_free,

@@ -11,57 +11,17 @@ import time
 import numpy as np
 
 from .coefficients import PathDynamics
+from .phase_plane_jerk import segment_pieces
 from .profile import ConstantAccelerationProfile, ConstantJerkProfile
 from .result import Result, Status
 
 # --- industrial baseline: 7-segment S-curve in s -----------------------------------------
 
 
-def _accel_phase(v, a, j):
-    """Durations (ramp, hold) of a jerk-limited acceleration from rest to speed v."""
-    if v * j >= a * a:
-        return a / j, v / a - a / j
-    return np.sqrt(v / j), 0.0
-
-
 def s_curve(L: float, v: float, a: float, j: float) -> ConstantJerkProfile:
-    """The fastest rest-to-rest motion over L with |ṡ| ≤ v, |s̈| ≤ a, |s⃛| ≤ j (double S).
-
-    If L is too short to reach v, the peak speed is lowered (bisection) until the two
-    symmetric accelerations cover L exactly.
-    """
-
-    def dist(vp):  # distance of accelerating to vp and back to rest, no cruise
-        tj, ta = _accel_phase(vp, a, j)
-        return vp * (2 * tj + ta)  # each half covers vp * T_half / 2 by symmetry
-
-    if dist(v) > L:
-        lo, hi = 0.0, v
-        for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if dist(mid) < L else (lo, mid)
-        v = 0.5 * (lo + hi)
-    tj, ta = _accel_phase(v, a, j)
-    ap = j * tj  # acceleration actually reached
-    tv = max(L - dist(v), 0.0) / v
-    durations = [tj, ta, tj, tv, tj, ta, tj]
-    jerks = [j, 0.0, -j, 0.0, -j, 0.0, j]
-    s, sv, sa = [0.0], [0.0], [0.0]
-    for h, jk in zip(durations, jerks):
-        s0, v0, a0 = s[-1], sv[-1], sa[-1]
-        s.append(s0 + v0 * h + a0 * h**2 / 2 + jk * h**3 / 6)
-        sv.append(v0 + a0 * h + jk * h**2 / 2)
-        sa.append(a0 + jk * h)
-    keep = np.array(durations) > 0
-    idx = np.concatenate([[0], np.flatnonzero(keep) + 1])
-    s = np.array(s)[idx]
-    s[-1] = L
-    sv = np.maximum(np.array(sv)[idx], 0.0)
-    sv[-1] = 0.0
-    sa = np.array(sa)[idx]
-    sa[-1] = 0.0
-    del ap
-    return ConstantJerkProfile(s=s, v=sv, a=sa, h=np.array(durations)[keep])
+    """The fastest rest-to-rest motion over L with |ṡ| ≤ v, |s̈| ≤ a, |s⃛| ≤ j (double S;
+    the peak speed is lowered if L is too short to reach v)."""
+    return ConstantJerkProfile.from_pieces(0.0, 0.0, segment_pieces(L, 0.0, 0.0, v, a, a, j), L)
 
 
 def _feasible(dyn, profile, rate=1000.0, tol=0.0) -> bool:
@@ -133,7 +93,6 @@ def solve_toppra(problem, N: int, scheme: str = "interpolation",
     """toppra (seidel solver) on the joint-space path q(s) of our model, with our torque
     coefficients a2, a1, a0 as its canonical linear constraint and our q'(s) for the joint
     speed; constant-acceleration output on N uniform grid intervals."""
-    import toppra
     import toppra.algorithm as algo
     import toppra.constraint as constraint
     from toppra.interpolator import AbstractGeometricPath
@@ -189,7 +148,6 @@ def solve_toppra(problem, N: int, scheme: str = "interpolation",
     b = np.maximum(np.asarray(sd, dtype=float) ** 2, 0.0)
     b[[0, -1]] = 0.0
     prof = ConstantAccelerationProfile.from_nodes(grid, b)
-    del toppra
     return Result(method=f"toppra_{scheme}", N=N, status=Status.OPTIMAL,
                   traversal_time=prof.duration, solve_time=solve_time, profile=prof,
                   dynamics=dyn, message="seidel")

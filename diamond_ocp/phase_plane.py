@@ -28,7 +28,6 @@ segment joint, where a₁ has kinks. The resulting b is piecewise linear between
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 

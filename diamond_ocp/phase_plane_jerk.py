@@ -79,21 +79,9 @@ def segment_pieces(D, v0, v1, v_cap, A_acc, A_dec, J):
     return [(h, j) for h, j in zip(durations, jerks) if h > 0]
 
 
-def _integrate(s0, v0, pieces):
-    """Node arrays (s, v, a) and durations h of constant-jerk pieces from (s0, v0, 0)."""
-    s, v, a = [s0], [v0], [0.0]
-    for h, j in pieces:
-        s.append(s[-1] + v[-1] * h + a[-1] * h**2 / 2 + j * h**3 / 6)
-        v.append(v[-1] + a[-1] * h + j * h**2 / 2)
-        a.append(a[-1] + j * h)
-    return np.array(s), np.array(v), np.array(a), np.array([h for h, _ in pieces])
-
-
 def _feasible(dyn, s0, v0, pieces, s1) -> bool:
     lim = dyn.problem.limits
-    s, v, a, h = _integrate(s0, v0, pieces)
-    s[-1] = s1
-    prof = ConstantJerkProfile(s=s, v=np.maximum(v, 0.0), a=a, h=h)
+    prof = ConstantJerkProfile.from_pieces(s0, v0, pieces, s1)
     t = np.linspace(0.0, prof.duration, max(int(prof.duration * CHECK_RATE), 8) + 1)
     ss, sd, sdd, _ = prof.sample(t)
     c = dyn.at(ss)
@@ -191,19 +179,13 @@ def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> 
             break
     if plans is None:
         raise InfeasibleError("phase_plane: the jerk-limited planner did not find a plan")
-    S, V, A, H = [], [], [], []
-    for k, p in enumerate(plans):
-        s, v, a, h = _integrate(s_sw[k], v_sw[k], p)
-        s[-1] = s_sw[k + 1]
-        S.append(s if k == 0 else s[1:])
-        V.append(v if k == 0 else v[1:])
-        A.append(a if k == 0 else a[1:])
-        H.append(h)
-    v = np.maximum(np.concatenate(V), 0.0)
-    v[-1] = 0.0
-    a = np.concatenate(A)
-    a[-1] = 0.0
-    prof = ConstantJerkProfile(s=np.concatenate(S), v=v, a=a, h=np.concatenate(H))
+    parts = [ConstantJerkProfile.from_pieces(s_sw[k], v_sw[k], p, s_sw[k + 1])
+             for k, p in enumerate(plans)]
+    v = np.concatenate([parts[0].v] + [q.v[1:] for q in parts[1:]])
+    a = np.concatenate([parts[0].a] + [q.a[1:] for q in parts[1:]])
+    v[-1] = a[-1] = 0.0
+    prof = ConstantJerkProfile(s=np.concatenate([parts[0].s] + [q.s[1:] for q in parts[1:]]),
+                               v=v, a=a, h=np.concatenate([q.h for q in parts]))
     return Result(method="phase_plane", N=N, status=Status.OPTIMAL,
                   traversal_time=prof.duration, solve_time=time.perf_counter() - t0,
                   profile=prof, dynamics=dyn,

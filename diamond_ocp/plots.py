@@ -166,7 +166,7 @@ def plot_active_constraints(result: Result, columns=None):
     ax0.set_ylabel(r"$\dot s$ [m/s]")
     ax0.grid(alpha=0.3)
     dt = np.diff(t, append=t[-1])
-    for row, (name, f) in enumerate(flags.items()):
+    for row, f in enumerate(flags.values()):
         spans = [(t[k], max(dt[k], 1e-6)) for k in np.flatnonzero(f)]
         ax1.broken_barh(spans, (row - 0.4, 0.8), color=f"C{row % 10}")
     ax1.set_yticks(range(len(flags)))

@@ -231,6 +231,21 @@ class ConstantJerkProfile(_Timed):
     a: np.ndarray
     h: np.ndarray
 
+    @classmethod
+    def from_pieces(cls, s0: float, v0: float, pieces, s_end: float | None = None):
+        """Integrate constant-jerk pieces [(duration [s], jerk [m/s³]), …] from
+        (s0, v0, s̈ = 0); s_end, if given, replaces the last node's s (rounding)."""
+        s, v, a = [s0], [v0], [0.0]
+        for h, j in pieces:
+            s.append(s[-1] + v[-1] * h + a[-1] * h**2 / 2 + j * h**3 / 6)
+            v.append(v[-1] + a[-1] * h + j * h**2 / 2)
+            a.append(a[-1] + j * h)
+        s = np.array(s)
+        if s_end is not None:
+            s[-1] = s_end
+        return cls(s=s, v=np.maximum(np.array(v), 0.0), a=np.array(a),
+                   h=np.array([h for h, _ in pieces]))
+
     @property
     def b(self) -> np.ndarray:
         return self.v**2

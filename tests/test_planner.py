@@ -92,7 +92,7 @@ def test_columns_are_time_derivatives(battery, tmp_path):
         t = d["t"][:-1]
         dt = np.diff(t)
 
-        def check(x, xd, scale):
+        def check(x, xd, scale, dt=dt, method=method):
             fd = np.diff(x[:-1]) / dt
             ref = 0.5 * (xd[:-2] + xd[1:-1])
             ok = np.abs(fd - ref) <= 1e-3 * scale  # central-difference error ~ h^2 x''' / 12
