@@ -123,8 +123,11 @@ def nlp_grid(dyn, N: int) -> np.ndarray:
     return make_grid(dyn.path, N)
 
 
-def solve_convex(problem: Problem, N: int, dyn=None) -> Result:
-    """Time-optimal trajectory under torque and joint-speed limits (convex NLP)."""
+def solve_convex(problem: Problem, N: int, dyn=None, backoff: bool = True) -> Result:
+    """Time-optimal trajectory under torque and joint-speed limits (convex NLP).
+
+    backoff=False skips the re-solves that make the limits hold between the nodes (for a
+    starting guess, where limits to 1e-3 between nodes do not matter)."""
     from .coefficients import PathDynamics
     from .profile import LinearAccelerationProfile
     from .transcription import guess_from_nodes, nlp_data, tighten
@@ -142,7 +145,7 @@ def solve_convex(problem: Problem, N: int, dyn=None) -> Result:
         b = b.copy()
         b[[0, -1]] = 0.0  # rest to rest (Ipopt returns its bound to ~1e-17)
         profile = LinearAccelerationProfile.from_nodes(grid, b, a)
-        if not status.ok or rounds == BACKOFF_ROUNDS:
+        if not status.ok or rounds == BACKOFF_ROUNDS or not backoff:
             break
         tau_excess, qd_ratio = interval_excess(profile, dyn)
         lim = problem.limits
@@ -237,7 +240,7 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
         raise ConfigError("solver.method = 'jerk': needs limits.jerk_max")
     dyn = dyn or PathDynamics(problem)
     try:
-        convex = solve_convex(problem, N, dyn)
+        convex = solve_convex(problem, N, dyn, backoff=False)
     except (InfeasibleError, SolverError) as exc:
         raise type(exc)(f"jerk: the convex starting solve failed: {exc}",
                         result=exc.result) from None
