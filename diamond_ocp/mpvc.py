@@ -89,3 +89,19 @@ def mpvc(c: Coefficients, tau_max: float, qd_max: float | None) -> MPVC:
     b_tau, ok = torque_b_max(c, tau_max)
     return MPVC(s=c.s, sd_tau=np.sqrt(b_tau), sd_vel=np.sqrt(velocity_b_max(c, qd_max)),
                 static_ok=ok)
+
+
+def check_static(dyn) -> None:
+    """Raise InfeasibleError where the motors cannot hold the robot at rest on the path."""
+    from .errors import InfeasibleError
+
+    c = dyn.fine
+    _, ok = torque_b_max(c, dyn.problem.limits.tau_max)
+    if not np.all(ok):
+        k = int(np.argmin(ok))
+        tau_static = np.max(np.abs(c.a0[k]))
+        raise InfeasibleError(
+            f"limits.tau_max = {dyn.problem.limits.tau_max:g} N m cannot hold the robot at "
+            f"s = {c.s[k]:.4f} m, r = ({c.f[k, 0]:.4f}, {c.f[k, 1]:.4f}) m: no path "
+            f"acceleration keeps both torques within the limit there (gravity alone needs "
+            f"{tau_static:.3g} N m)", s=float(c.s[k]))

@@ -133,11 +133,11 @@ def phase_plane_curves(dyn: PathDynamics, steps: int) -> tuple[PhasePlaneCurves,
 def solve_phase_plane(problem, N: int, dyn: PathDynamics | None = None) -> Result:
     """Time-optimal profile by phase-plane integration (no jerk limit, see module doc)."""
     from .errors import InfeasibleError
-    from .solvers import _check_static
+    from .mpvc import check_static
 
     t0 = time.perf_counter()
     dyn = dyn or PathDynamics(problem)
-    _check_static(dyn)
+    check_static(dyn)
     steps = STEPS_PER_INTERVAL * N
     curves, _ = phase_plane_curves(dyn, steps)
     b = curves.b

@@ -139,9 +139,11 @@ def switching_points(s, b):
 
 def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> Result:
     from .errors import InfeasibleError
+    from .mpvc import check_static
 
     t0 = time.perf_counter()
     dyn = dyn or PathDynamics(problem)
+    check_static(dyn)
     J = problem.limits.jerk_max
     curves, _ = phase_plane_curves(dyn, STEPS_PER_INTERVAL * N)
     s_f, b = curves.s, curves.b

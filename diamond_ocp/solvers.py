@@ -117,25 +117,20 @@ def _finish(method, N, status, profile, stats, t0, dyn, **info) -> Result:
     return result
 
 
-def nlp_grid(dyn, N: int) -> np.ndarray:
-    from .coefficients import make_grid
-
-    return make_grid(dyn.path, N)
-
-
 def solve_convex(problem: Problem, N: int, dyn=None, backoff: bool = True) -> Result:
     """Time-optimal trajectory under torque and joint-speed limits (convex NLP).
 
     backoff=False skips the re-solves that make the limits hold between the nodes (for a
     starting guess, where limits to 1e-3 between nodes do not matter)."""
-    from .coefficients import PathDynamics
+    from .coefficients import PathDynamics, make_grid
+    from .mpvc import check_static
     from .profile import LinearAccelerationProfile
     from .transcription import guess_from_nodes, nlp_data, tighten
 
     t0 = time.perf_counter()
     dyn = dyn or PathDynamics(problem)
-    _check_static(dyn)
-    grid = nlp_grid(dyn, N)
+    check_static(dyn)
+    grid = make_grid(dyn.path, N)
     nlp, solver = _cached("convex", N, problem.solver.max_iter)
     data = nlp_data(nlp, dyn, grid, guess_from_nodes(grid, _initial_b(dyn, grid)))
     rounds = 0
@@ -271,22 +266,6 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
     return _finish("jerk", N, status, profile, stats, t0, dyn, objective=f,
                    convex_time=convex.traversal_time, convex_iterations=convex.iterations,
                    attempts=attempts)
-
-
-def _check_static(dyn) -> None:
-    """Raise InfeasibleError where the motors cannot hold the robot at rest on the path."""
-    from .mpvc import torque_b_max
-
-    c = dyn.fine
-    _, ok = torque_b_max(c, dyn.problem.limits.tau_max)
-    if not np.all(ok):
-        k = int(np.argmin(ok))
-        tau_static = np.max(np.abs(c.a0[k]))
-        raise InfeasibleError(
-            f"limits.tau_max = {dyn.problem.limits.tau_max:g} N m cannot hold the robot at "
-            f"s = {c.s[k]:.4f} m, r = ({c.f[k, 0]:.4f}, {c.f[k, 1]:.4f}) m: no path "
-            f"acceleration keeps both torques within the limit there (gravity alone needs "
-            f"{tau_static:.3g} N m)", s=float(c.s[k]))
 
 
 def _raise_on_failure(result: Result) -> None:
