@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .config import METHODS
+from .config import METHODS, check_N
 from .errors import ConfigError, DiamondError, InfeasibleError, PathError, SolverError
 
 _PREFIX = {ConfigError: "config error", PathError: "path error", InfeasibleError: "infeasible",
@@ -26,14 +26,15 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _positive_int(text: str) -> int:
+def _grid_intervals(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--N = {text!r}: must be a whole number") from None
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"--N = {text!r}: must be at least 2")
-    return value
+    try:
+        return check_N(value, "--N")
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("solve", help="plan the trajectory of a config and write the outputs")
     p.add_argument("config", help="YAML config (SPEC §5)")
     p.add_argument("--method", choices=METHODS, help="planner (default: the config's)")
-    p.add_argument("--N", type=_positive_int, help="grid intervals (default: the config's)")
+    p.add_argument("--N", type=_grid_intervals, help="grid intervals (default: the config's)")
     p.add_argument("--out", help="output directory (default: out/<config stem>/)")
     b = sub.add_parser("bench", help="compare planners and peers: time, accuracy, speed")
     b.add_argument("config", help="YAML config (SPEC §5)")

@@ -267,8 +267,16 @@ def check_method(method: Any, key: str = "method") -> str:
     return method
 
 
+MIN_N = 10  # two grid intervals per path segment at least
+
+
 def check_N(N: Any, key: str = "N") -> int:
-    return _integer(N, key, 2)
+    """Grid intervals: a whole number ≥ MIN_N (two per path segment)."""
+    N = _integer(N, key, 1)
+    if N < MIN_N:
+        raise ConfigError(f"{key} = {N!r}: must be at least {MIN_N} (two grid intervals per "
+                          "path segment)")
+    return N
 
 
 def load_config(path: str | Path) -> Problem:

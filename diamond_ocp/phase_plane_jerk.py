@@ -131,10 +131,18 @@ def _peak(pieces, v0):
     return top
 
 
+MINIMUM_WINDOW = 0.02  # a speed dip counts if it is the lowest within ±2 % of the path
+
+
 def switching_points(s, b):
-    """Indices of the local minima of b* inside the path (the speed dips), ends excluded."""
+    """Indices of the local minima of b* inside the path (the speed dips), ends excluded;
+    a minimum counts if b* is lowest there within ±MINIMUM_WINDOW·L (integration noise
+    and shallow wiggles are not switching points)."""
     inner = np.flatnonzero((b[1:-1] < b[:-2]) & (b[1:-1] <= b[2:])) + 1
-    return inner[b[inner] > 0]
+    w = MINIMUM_WINDOW * (s[-1] - s[0])
+    keep = [i for i in inner if b[i] > 0
+            and b[i] <= np.min(b[(s >= s[i] - w) & (s <= s[i] + w)])]
+    return np.array(keep, dtype=int)
 
 
 def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> Result:

@@ -109,6 +109,10 @@ def _call(solver, data):
 
 def _finish(method, N, status, profile, stats, t0, dyn, **info) -> Result:
     T = profile.duration if status.ok else float("nan")
+    if status.ok and not np.isfinite(T):  # e.g. a node at rest inside a too coarse grid
+        status, T = Status.FAILED, float("nan")
+        stats = dict(stats, return_status=f"{stats['return_status']}, but the trajectory "
+                     "stops inside the path (grid too coarse: raise solver.N)")
     result = Result(method=method, N=N, status=status, traversal_time=T,
                     solve_time=time.perf_counter() - t0, profile=profile, dynamics=dyn,
                     message=stats["return_status"], iterations=int(stats["iter_count"]),

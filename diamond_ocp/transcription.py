@@ -140,8 +140,9 @@ def tighten(nlp: TimeOptimalNLP, data: NLPData, tau_excess: np.ndarray,
         mid0 = node0 + N + 1
         margin = 1.2 * np.maximum(tau_excess[:, i], 0.0)
         for rows in (node0 + np.arange(N), node0 + np.arange(1, N + 1), mid0 + np.arange(N)):
-            ubg[rows] -= margin
-            lbg[rows] += margin
+            m = np.minimum(margin, 0.25 * (ubg[rows] - lbg[rows]))  # keep lb < ub
+            ubg[rows] -= m
+            lbg[rows] += m
     shrink = 1.0 / (1.001 * np.maximum(qd_ratio, 1.0) ** 2)
     shrink[qd_ratio <= 1.0] = 1.0
     vel0 = base + 2 * (2 * N + 1)

@@ -55,7 +55,7 @@ def test_defaults():
     (lambda d: d["path"].update(place=[-0.1525, -0.72]), "must differ from path.pick"),
     (lambda d: d["path"].update(place=[0.1525, -0.70]), "path.place[1] = -0.7"),
     (lambda d: d["solver"].update(method="fast"), "allowed: convex, jerk, phase_plane"),
-    (lambda d: d["solver"].update(N=1), "solver.N = 1: must be at least 2"),
+    (lambda d: d["solver"].update(N=1), "solver.N = 1: must be at least 10"),
     (lambda d: d["solver"].update(N=2.5), "solver.N = 2.5: must be a whole number"),
     (lambda d: d["output"].update(sample_rate=0), "output.sample_rate = 0: must be positive"),
     (lambda d: (d["limits"].pop("jerk_max"), d["solver"].update(method="jerk")),

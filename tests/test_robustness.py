@@ -32,7 +32,8 @@ from .test_cli import write_config
     (lambda d: d["robot"].update(l1="0.25 m"), 2, "robot.l1 = '0.25 m': must be a number"),
     (lambda d: d["robot"].update(I_arm=0), 2, "robot.I_arm = 0: must be positive"),
     (lambda d: d["limits"].update(jerk_max=-1000), 2, "limits.jerk_max = -1000: must be positive"),
-    (lambda d: d["solver"].update(N=0), 2, "solver.N = 0: must be at least 2"),
+    (lambda d: d["solver"].update(N=0), 2, "solver.N = 0: must be at least 1"),
+    (lambda d: d["solver"].update(N=7), 2, "solver.N = 7: must be at least 10"),
 ])
 def test_cli_failures(tmp_path, capsys, edit, status, fragment):
     cfg = write_config(tmp_path, edit)
@@ -166,3 +167,15 @@ def test_random_level_tasks(battery, task):
 @given(task=tasks())
 def test_random_tasks_many(battery, task):
     _check_task(battery, task)
+
+
+@pytest.mark.parametrize("method", ["convex", "jerk", "phase_plane"])
+def test_coarsest_grid_gives_a_trajectory_or_a_documented_error(battery, method):
+    """N = 10 (the minimum) once gave a convex solution resting inside the path and a
+    hanging jerk solve; now: a finite trajectory close to the limits, or a DiamondError."""
+    try:
+        r = solve(battery, method, 10)
+    except DiamondError:
+        return
+    assert np.isfinite(r.traversal_time) and r.traversal_time < 1.0
+    assert r.peak_torque_ratio < 1.05  # coarse grid: a few percent between the nodes
