@@ -28,6 +28,9 @@ IPOPT_OPTIONS = {
     "sb": "yes",
 }
 
+# The convex NLP is convex: Mehrotra's predictor-corrector halves the iterations at N = 800
+# (45 -> 23) and leaves T unchanged (to 1e-10). It made the non-convex jerk NLP diverge.
+CONVEX_OPTIONS = {"mehrotra_algorithm": "yes"}
 JERK_OPTIONS = {"tol": 1e-10, "mu_strategy": "monotone", "mu_init": 1e-3}
 JERK_FALLBACK = {"tol": 1e-10, "mu_strategy": "adaptive"}
 JERK_PRIMARY_MAX_ITER = 400  # the first attempt gives way to the fallback after this many
@@ -54,7 +57,9 @@ def _ipopt(name: str, nlp: dict, max_iter: int):
     import casadi as ca
 
     opts = {"ipopt." + k: v for k, v in IPOPT_OPTIONS.items()}
-    if name == "jerk":
+    if name == "convex":
+        opts.update({"ipopt." + k: v for k, v in CONVEX_OPTIONS.items()})
+    elif name == "jerk":
         opts.update({"ipopt." + k: v for k, v in JERK_OPTIONS.items()})
     elif name == "jerk_fallback":
         opts.update({"ipopt." + k: v for k, v in JERK_FALLBACK.items()})
