@@ -92,8 +92,13 @@ class Result:
         return {k: cols[k] for k in COLUMNS}
 
     @cached_property
+    def _columns(self) -> dict[str, np.ndarray]:
+        """The default-rate resampling the summary figures are computed on (once)."""
+        return self.sample()
+
+    @cached_property
     def _peaks(self) -> dict[str, float | None]:
-        d = self.sample()
+        d = self._columns
         lim = self.problem.limits
         tau = max(np.max(np.abs(d["tau1"])), np.max(np.abs(d["tau2"])))
         qd = max(np.max(np.abs(d["qd1"])), np.max(np.abs(d["qd2"])))
@@ -171,7 +176,7 @@ class Result:
     def active_constraints(self, columns: dict[str, np.ndarray] | None = None) -> dict:
         """Which limit is active where: the fraction of the samples at which each limit is
         active, and the runs of consecutive samples as intervals in t [s] and s [m]."""
-        d = columns or self.sample()
+        d = columns or self._columns
         flags = self.active_flags(d)
         runs = []
         for name, f in flags.items():
@@ -183,6 +188,10 @@ class Result:
         runs.sort(key=lambda r: r["t_start"])
         return {"fraction_of_samples": {k: float(np.mean(f)) for k, f in flags.items()},
                 "intervals": runs}
+
+    @cached_property
+    def _active(self) -> dict:
+        return self.active_constraints()
 
     def summary(self) -> dict[str, Any]:
         """The content of summary.json (SPEC §7)."""
@@ -197,7 +206,7 @@ class Result:
         }
         if self.status.ok:
             out.update(self._peaks)
-            out["active_constraints"] = self.active_constraints()
+            out["active_constraints"] = self._active
         else:
             out.update(peak_torque_ratio=None, peak_velocity_ratio=None, peak_jerk_ratio=None)
         out["path_length"] = self.dynamics.length
