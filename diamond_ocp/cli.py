@@ -2,9 +2,11 @@
 
     python -m diamond_ocp solve CONFIG [--method convex|jerk|phase_plane] [--N INT] [--out DIR]
     python -m diamond_ocp bench CONFIG [--out DIR] [--quick]
+    python -m diamond_ocp sweep CONFIG SWEEP.yaml [--out DIR] [--workers N] [--scheduler ADDR]
 
 Exit status: 0 success; 1 infeasible task or solver failure; 2 bad input (config or
-arguments). Expected failures print one line on stderr, never a traceback.
+arguments); sweep: 0 when it ran to the end (failed tasks are rows with their status), 130
+when interrupted (rerun to resume). Expected failures print one line on stderr, never a traceback.
 """
 
 from __future__ import annotations
@@ -50,7 +52,27 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("config", help="YAML config (SPEC §5)")
     b.add_argument("--out", help="output directory (default: out/<config stem>/bench/)")
     b.add_argument("--quick", action="store_true", help="reduced sweep (for tests)")
+    w = sub.add_parser("sweep", help="solve a grid of tasks, results appended to a CSV "
+                       "(resumable)")
+    w.add_argument("config", help="base YAML config (SPEC §5)")
+    w.add_argument("sweep", help="YAML sweep: the keys to vary and their values")
+    w.add_argument("--out", help="output directory (default: out/<config stem>/sweep_<sweep "
+                   "stem>/)")
+    w.add_argument("--workers", type=_workers, help="local worker processes (default: all "
+                   "cores; 1: in this process)")
+    w.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. "
+                   "tcp://10.0.0.5:8786 (instead of local processes)")
     return parser
+
+
+def _workers(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--workers = {text!r}: must be a whole number ≥ 1")
+    return value
 
 
 def _summary_lines(result) -> list[str]:
@@ -112,6 +134,50 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .config import load_config
+    from .sweep import load_sweep, run_sweep
+
+    if args.workers is not None and args.scheduler is not None:
+        raise ConfigError("--workers and --scheduler: give one (the Dask cluster has its own "
+                          "workers)")
+    problem = load_config(args.config)
+    sweep = load_sweep(args.sweep)
+    out = (Path(args.out) if args.out else
+           Path("out") / Path(args.config).stem / f"sweep_{Path(args.sweep).stem}")
+    run = run_sweep(problem, sweep, out, workers=args.workers, scheduler=args.scheduler)
+    counts: dict = {}
+    for r in run.rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    print(f"tasks             {len(run.rows)} of {run.total} done ({run.skipped} from an "
+          f"earlier run, {run.computed} now in {run.wall_time:.1f} s, "
+          f"{run.rate:.1f} tasks/s)")
+    print("status            " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    ok = [r for r in run.rows if r["status"] in ("optimal", "acceptable")]
+    if ok:
+        best = min(ok, key=lambda r: r["traversal_time"])
+        worst = max(ok, key=lambda r: r["traversal_time"])
+
+        def where(r):
+            return ", ".join(f"{k} = {r[k]:g}" for k in sweep.keys)
+
+        print(f"fastest           {best['traversal_time']:.6f} s at {where(best)}")
+        print(f"slowest           {worst['traversal_time']:.6f} s at {where(worst)}")
+    if run.rows:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from .plots import plot_sweep, save_figure
+
+        save_figure(plot_sweep(run.rows, sweep.keys, sweep.values), out / "sweep.png")
+    print(f"wrote results.csv, sweep.json{', sweep.png' if run.rows else ''} to {out}/")
+    if run.interrupted:
+        print(f"interrupted: {run.total - len(run.rows)} tasks left; run the same command "
+              "again to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -119,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_solve(args)
         if args.command == "bench":
             return cmd_bench(args)
+        if args.command == "sweep":
+            return cmd_sweep(args)
     except DiamondError as exc:
         print(f"{_PREFIX.get(type(exc), 'error')}: {exc}", file=sys.stderr)
         return exc.exit_status

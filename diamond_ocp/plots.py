@@ -182,7 +182,6 @@ def plot_active_constraints(result: Result, columns=None):
 def save_all(result: Result, out_dir: Path, columns=None) -> list[Path]:
     """Write path.png, phase_plane.png, joints.png, path_derivatives.png and
     active_constraints.png."""
-    plt = _plt()
     figs = {
         "path.png": plot_path(result),
         "phase_plane.png": plot_phase_plane(result),
@@ -190,15 +189,7 @@ def save_all(result: Result, out_dir: Path, columns=None) -> list[Path]:
         "path_derivatives.png": plot_path_derivatives(result, columns),
         "active_constraints.png": plot_active_constraints(result, columns),
     }
-    paths = []
-    for name, fig in figs.items():
-        p = Path(out_dir) / name
-        tmp = p.with_name("." + name + ".tmp.png")
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        tmp.replace(p)
-        paths.append(p)
-    return paths
+    return [save_figure(fig, Path(out_dir) / name) for name, fig in figs.items()]
 
 
 def plot_convergence(conv: dict, ax=None):
@@ -278,3 +269,95 @@ def plot_place_map(pmap: dict, ax=None):
     ax.set_title("Cycle time over the conveyor")
     ax.grid(alpha=0.3)
     return ax.figure
+
+
+def plot_sweep(rows: list, keys, values, ax=None):
+    """Traversal time over the swept keys (sweep.run_sweep rows): a line for one key, a heat
+    map for two (cells without an optimal/acceptable solve are hatched grey and named in
+    the legend), and T against each key for more."""
+    from .sweep import unit
+
+    plt = _plt()
+    ok = {"optimal", "acceptable"}
+    by_task = {r["task"]: r for r in rows}
+
+    def label(k):
+        return f"{k} [{unit(k)}]"
+
+    if len(keys) == 1:
+        if ax is None:
+            fig, ax = plt.subplots(figsize=(6, 4))
+        x = np.asarray(values[0])
+        T = np.array([by_task[i]["traversal_time"] if i in by_task and
+                      by_task[i]["status"] in ok else np.nan for i in range(len(x))])
+        ax.plot(x, T * 1e3, "o-")
+        bad = [i for i in range(len(x)) if i in by_task and by_task[i]["status"] not in ok]
+        if bad:
+            ax.plot(x[bad], np.full(len(bad), np.nanmin(T * 1e3) if np.isfinite(T).any()
+                                    else 0.0), "rx", label="invalid or failed (status in results.csv)")
+            ax.legend()
+        ax.set_xlabel(label(keys[0]))
+        ax.set_ylabel("traversal time [ms]")
+        ax.grid(alpha=0.3)
+        return ax.figure
+    if len(keys) == 2:
+        if ax is None:
+            fig, ax = plt.subplots(figsize=(7, 5))
+        nx, ny = len(values[0]), len(values[1])
+        T = np.full((nx, ny), np.nan)
+        failed = np.zeros((nx, ny), bool)
+        for i in range(nx):
+            for j in range(ny):
+                r = by_task.get(i * ny + j)
+                if r is None:
+                    continue
+                if r["status"] in ok:
+                    T[i, j] = r["traversal_time"]
+                else:
+                    failed[i, j] = True
+
+        def edges(v):
+            v = np.asarray(v, float)
+            if len(v) == 1:
+                return np.array([v[0] - 0.5, v[0] + 0.5])
+            mid = (v[1:] + v[:-1]) / 2
+            return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+
+        X, Y = edges(values[0]), edges(values[1])
+        mesh = ax.pcolormesh(X, Y, T.T * 1e3, shading="flat", cmap="viridis")
+        ax.figure.colorbar(mesh, ax=ax, label="traversal time [ms]")
+        if failed.any():
+            ax.pcolormesh(X, Y, np.where(failed, 1.0, np.nan).T, shading="flat",
+                          cmap="Greys", vmin=0, vmax=2, hatch="//")
+            ax.plot([], [], "s", color="0.6", label="invalid or failed (status in results.csv)")
+            ax.legend(loc="upper right")
+        if nx * ny <= 80:
+            for i in range(nx):
+                for j in range(ny):
+                    if np.isfinite(T[i, j]):
+                        ax.text(values[0][i], values[1][j], f"{T[i, j] * 1e3:.0f}",
+                                ha="center", va="center", fontsize=7, color="w")
+        ax.set_xlabel(label(keys[0]))
+        ax.set_ylabel(label(keys[1]))
+        return ax.figure
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.2), sharey=True)
+    for k, key in enumerate(keys):
+        x = [r[key] for r in rows if r["status"] in ok]
+        T = [r["traversal_time"] * 1e3 for r in rows if r["status"] in ok]
+        axes[k].plot(x, T, ".", alpha=0.6)
+        axes[k].set_xlabel(label(key))
+        axes[k].grid(alpha=0.3)
+    axes[0].set_ylabel("traversal time [ms]")
+    fig.suptitle("traversal time (every other key varied)")
+    return fig
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Write a figure atomically (temporary name, then rename) and close it."""
+    plt = _plt()
+    path = Path(path)
+    tmp = path.with_name("." + path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return path
