@@ -138,6 +138,9 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) 
            for m in ("convex", "toppra_interpolation", "toppra_collocation")}
     memory = _peak_rss_of_solve(problem.source, "convex", N) if problem.source else None
 
+    throughput = {w: sweep_throughput(problem, 6 if quick else 40, w) for w in (1, 2)}
+    speedup = throughput[2]["steady_rate"] / throughput[1]["steady_rate"]
+
     jerk_warm = next((r["warm_time"] for r in rows if r["method"] == "jerk"), None)
     jerk_cold = next((r["cold_time"] for r in rows if r["method"] == "jerk"), None)
     targets = [
@@ -151,6 +154,10 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) 
                 else 0.5 * tta["toppra_interpolation"], "s"),
         _target("convex time to 1e-4 vs toppra collocation's", tta["convex"],
                 tta["toppra_collocation"], "s"),
+        _target("sweep throughput, convex N = 200, 2 workers", throughput[2]["steady_rate"],
+                50.0, "tasks/s", higher_is_better=True),
+        _target("sweep speed-up from 1 to 2 workers", speedup, 1.7, "×",
+                higher_is_better=True),
     ]
     report = {
         "machine": {"platform": platform.platform(), "processor": platform.machine(),
@@ -158,7 +165,9 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) 
         "config": problem.source, "N": N, "reference_time_no_jerk": ref_free,
         "reference_time_jerk": ref_jerk, "methods": rows, "sweep": sweep,
         "solve_time_exponent": exponent, "time_to_accuracy": tta, "saving": saving,
-        "peak_memory_mb": memory, "targets": targets,
+        "peak_memory_mb": memory, "sweep_throughput": {str(w): t for w, t in
+                                                      throughput.items()},
+        "targets": targets,
         "bench_time": time.perf_counter() - t_start,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -174,11 +183,40 @@ def _cpus():
     return os.cpu_count()
 
 
-def _target(name, value, limit, unit):
+def sweep_throughput(problem: Problem, n_tasks: int, workers: int) -> dict:
+    """Tasks per second of a sweep of convex battery-size tasks at N = 200 (place x varied
+    over ±5 cm) through the sweep's local process executor with ``workers`` processes.
+
+    steady_rate leaves out the start-up (spawning the workers, importing, building each
+    worker's solver): it counts the tasks finished after each worker's first one, over the
+    time since the first ``workers`` had finished; total_rate includes everything."""
+    from .executors import run_processes
+    from .sweep import Sweep
+
+    x0 = problem.path.place[0]
+    values = tuple(float(f"{x0 + 0.05 * (2 * i / (n_tasks - 1) - 1):.12g}")
+                   for i in range(n_tasks))
+    sweep = Sweep(keys=("path.place[0]",), values=(values,), method="convex", N=200)
+    base = problem.replace(limits={"jerk_max": None}, solver={"method": "convex"}).to_dict()
+    t0 = time.perf_counter()
+    stamps, ok = [], 0
+    for row in run_processes(base, list(sweep.tasks()), "convex", 200, workers):
+        stamps.append(time.perf_counter() - t0)
+        ok += row["status"] in ("optimal", "acceptable")
+    total = stamps[-1]
+    steady = ((len(stamps) - workers) / (stamps[-1] - stamps[workers - 1])
+              if len(stamps) > workers and stamps[-1] > stamps[workers - 1] else None)
+    return {"workers": workers, "tasks": n_tasks, "solved": ok, "wall_time": total,
+            "total_rate": n_tasks / total, "steady_rate": steady}
+
+
+def _target(name, value, limit, unit, higher_is_better=False):
     if value is None or limit is None:
         return {"target": name, "value": value, "limit": limit, "met": None, "unit": unit}
-    return {"target": name, "value": value, "limit": limit, "met": bool(value <= limit),
-            "unit": unit, "by": value / limit}
+    met = value >= limit if higher_is_better else value <= limit
+    return {"target": name, "value": value, "limit": limit, "met": bool(met),
+            "unit": unit, "by": limit / value if higher_is_better else value / limit,
+            "higher_is_better": higher_is_better}
 
 
 def _fmt(x, spec):
@@ -205,13 +243,22 @@ def markdown(rep: dict) -> str:
     for x in rep["sweep"]:
         lines.append(f"| {x['method']} | {x['N']} | {100 * x['error']:+.5f} % | "
                      f"{100 * x['violation']:.3f} % | {x['solve_time']:.4f} |")
+    lines += ["", "| sweep throughput | tasks | wall [s] | tasks/s (all) | tasks/s (steady) |",
+              "|---|---|---|---|---|"]
+    for w, t in rep.get("sweep_throughput", {}).items():
+        lines.append(f"| {w} worker{'s' if w != '1' else ''} | {t['tasks']} | "
+                     f"{t['wall_time']:.2f} | {t['total_rate']:.1f} | "
+                     f"{_fmt(t['steady_rate'], '.1f')} |")
     lines += ["", f"Convex solve-time exponent (N = 100…1600): "
               f"{_fmt(rep['solve_time_exponent'], '.2f')}", "",
               "| target | measured | limit | met |", "|---|---|---|---|"]
+    # "no (k×)": the measured value is k times the limit (k times short of it where more
+    # is better)
     for t in rep["targets"]:
         met = {True: "yes", False: f"no ({_fmt(t.get('by'), '.1f')}×)", None: "n/a"}[t["met"]]
+        bound = "≥ " if t.get("higher_is_better") else "≤ "
         lines.append(f"| {t['target']} | {_fmt(t['value'], '.4g')} {t['unit']} | "
-                     f"{_fmt(t['limit'], '.4g')} {t['unit']} | {met} |")
+                     f"{bound}{_fmt(t['limit'], '.4g')} {t['unit']} | {met} |")
     lines += ["", f"Benchmark wall time: {rep['bench_time']:.1f} s"]
     return "\n".join(lines) + "\n"
 
