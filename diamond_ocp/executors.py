@@ -33,6 +33,7 @@ class SweepError(DiamondError):
 
 
 IN_FLIGHT_PER_WORKER = 4  # tasks queued per worker: keeps workers busy, memory bounded
+CONNECT_TIMEOUT = "10s"   # to reach a Dask scheduler
 
 
 def _crashed_row(index, values, method, N, why):
@@ -119,7 +120,7 @@ def connect(address: str):
         raise ConfigError("--scheduler: needs dask.distributed (pip install "
                           "'diamond_ocp[cluster]')") from None
     try:
-        return Client(address, timeout="10s")
+        return Client(address, timeout=CONNECT_TIMEOUT)
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError(f"--scheduler {address}: cannot connect to a Dask scheduler "
                           f"({exc})") from None

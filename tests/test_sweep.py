@@ -83,6 +83,19 @@ def test_dask_local_cluster_gives_the_same_rows(serial_rows, tmp_path, battery):
     assert _same(run.rows) == _same(serial_rows)
 
 
+def test_unreachable_scheduler_is_an_input_error(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("distributed")
+    from diamond_ocp import executors
+
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT", "1s")
+    out = tmp_path / "out"
+    assert main(["sweep", str(BATTERY), str(_write(tmp_path, SMALL)), "--out", str(out),
+                 "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err
+    assert "--scheduler tcp://127.0.0.1:9: cannot connect" in err
+    assert not out.exists()
+
+
 def test_resume_skips_done_tasks_and_loses_none(serial_rows, tmp_path, battery):
     """Stopped after 2 tasks, with a half-written third line (a kill mid-write), then
     resumed: 6 rows, each task once, the first two untouched."""
