@@ -48,8 +48,11 @@ _nlp_cache: dict = {}
 # Limits are verified on the continuous trajectory at BACKOFF_SAMPLES points per interval;
 # where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that interval
 # are backed off and the NLP is solved again from its solution, at most BACKOFF_ROUNDS times.
+# BACKOFF_TOL = 0.2 % keeps a 2.5x margin to the 0.5 % the limits must hold to at 1 kHz; at
+# 0.1 % the battery task re-solved for an excess of 0.105 % in its corners, which doubled
+# the solve time (a warm re-solve takes as many Ipopt iterations as the first).
 BACKOFF_SAMPLES = 8
-BACKOFF_TOL = 1e-3
+BACKOFF_TOL = 2e-3
 BACKOFF_ROUNDS = 3
 
 

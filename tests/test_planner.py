@@ -109,14 +109,20 @@ def test_columns_are_time_derivatives(battery, tmp_path):
 
 
 def test_convex_converges_with_N(cases):
-    """T_N decreases towards the reference at about second order; N = 200 within 0.2 %."""
+    """T_N decreases towards the reference at about second order; N = 200 within 0.2 %.
+
+    The order is the least-squares slope over four doublings (50 … 800): single doublings
+    scatter (1.2 to 2.6 measured) where a switch point moves across a node or the bound
+    back-off switches on at one N and not the next; a first-order scheme would give ~1."""
     problem = cases["battery"]
     ref = solve(problem, "phase_plane", 400).traversal_time
-    errs = [solve(problem, "convex", N).traversal_time / ref - 1 for N in (50, 100, 200, 400)]
-    assert all(e > -1e-6 for e in errs)
+    Ns = (50, 100, 200, 400, 800)
+    errs = np.array([solve(problem, "convex", N).traversal_time / ref - 1 for N in Ns])
+    assert np.all(errs > -1e-6)
     assert errs[2] < T_REF_TOL
-    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
-    assert np.all(orders > 1.3), orders  # second order in Δs, less where switches dominate
+    order = -np.polyfit(np.log(Ns), np.log(errs), 1)[0]
+    assert order > 1.7, (order, errs)
+    assert np.all(np.diff(errs) < 0), errs
 
 
 def test_relaxing_a_limit_never_slows(cases):
