@@ -184,6 +184,11 @@ def interval_excess(profile, dyn):
 
 RAMP_RESOLUTION = 3   # intervals at least in a jerk ramp from (to) rest at the path ends
 RAMP_GROWTH = 1.5     # growth of the interval durations away from the ends
+# Shortest end interval, as a share of the uniform one: a ramp much shorter than the grid
+# resolves costs no time worth resolving (with h = T/(20 N) at N = 200 the unresolved
+# ramp can cost ~h/2 ≈ 3e-5 s), and intervals of 1e-6 s beside 1e-3 s left the jerk NLP
+# badly scaled: at jerk_max = 1e7 m/s³ (ramps of ~3 µs) Ipopt needed 400 + 546 iterations.
+RAMP_FLOOR = 0.05
 
 
 def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
@@ -193,8 +198,8 @@ def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
     tens of milliseconds into one interval. The convex solution's timing is close enough
     to the jerk-limited one to place the nodes. Where the jerk ramp from (to) rest, of
     estimated duration ramp_start (ramp_end) [s], is shorter than RAMP_RESOLUTION uniform
-    intervals, the end intervals shrink to ramp/RAMP_RESOLUTION and grow geometrically by
-    RAMP_GROWTH to the uniform duration. The node nearest to each segment joint is moved
+    intervals, the end intervals shrink to ramp/RAMP_RESOLUTION (not below RAMP_FLOOR times
+    the uniform duration) and grow geometrically by RAMP_GROWTH to the uniform duration. The node nearest to each segment joint is moved
     onto it, so that the jumps of the third path derivative (and of the joint jerk) fall
     on nodes.
     """
@@ -202,7 +207,7 @@ def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
 
     def ramp(duration, h_uniform):
         steps = []
-        h = duration / RAMP_RESOLUTION
+        h = max(duration / RAMP_RESOLUTION, RAMP_FLOOR * h_uniform)
         while h < h_uniform and len(steps) < N // 4:
             steps.append(h)
             h *= RAMP_GROWTH
