@@ -83,6 +83,24 @@ def test_dask_local_cluster_gives_the_same_rows(serial_rows, tmp_path, battery):
     assert _same(run.rows) == _same(serial_rows)
 
 
+def test_a_worker_builds_its_solver_once_per_N(battery, monkeypatch):
+    """Tasks of the same (method, N) in one process share one built Ipopt solver."""
+    from diamond_ocp import solvers
+    from diamond_ocp.sweep import run_task
+
+    built = []
+    real = solvers._ipopt
+    monkeypatch.setattr(solvers, "_solver_cache", {})
+    monkeypatch.setattr(solvers, "_ipopt", lambda *a: built.append(a[0]) or real(*a))
+    base = battery.to_dict()
+    rows = [run_task(base, i, {"path.place[0]": x}, "convex", 40)
+            for i, x in enumerate((0.12, 0.15, 0.18))]
+    assert [r["status"] for r in rows] == ["optimal"] * 3
+    assert built == ["convex"]
+    run_task(base, 3, {"path.place[0]": 0.15}, "convex", 50)
+    assert built == ["convex", "convex"]
+
+
 def test_unreachable_scheduler_is_an_input_error(tmp_path, capsys, monkeypatch):
     pytest.importorskip("distributed")
     from diamond_ocp import executors
