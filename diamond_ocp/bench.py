@@ -70,6 +70,44 @@ def _peak_rss_of_solve(config: str, method: str, N: int) -> float:
     return int(out.stdout.split()[-2]) / 1024.0
 
 
+_TIMERS = {"ipopt": "OverallAlgorithm", "linear_systems": "PDSystemSolverTotal",
+           "function_evaluations": "Function Evaluations"}
+
+
+def profile(make, kind: str) -> dict:
+    """Where one solve's time goes [s]: the whole call, building the Ipopt solver (CasADi's
+    derivatives), Ipopt's own time and, inside it, the primal-dual linear systems (MUMPS)
+    and the function evaluations (from Ipopt's timing statistics), and the rest (model
+    along the path, grids, checks, reconstruction). ``make`` must solve with an empty
+    solver cache; kind: the solver whose statistics are read ("convex" or "jerk")."""
+    import re
+    import tempfile
+
+    from . import solvers
+
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "ipopt.txt"
+        with solvers.ipopt_timing(log):
+            t0 = time.perf_counter()
+            r = make()
+            first = time.perf_counter() - t0
+            text = log.read_text()  # before the next build, which truncates the file
+            key = next(k for k in solvers._solver_cache if k[0] == kind)
+            t0 = time.perf_counter()
+            nlp, _ = solvers._solver_cache[key]
+            solvers._ipopt(kind, nlp.nlp, key[2])
+            build = time.perf_counter() - t0
+    out = {"total": first, "build": build, "iterations": r.iterations}
+    for name, label in _TIMERS.items():
+        m = re.search(re.escape(label) + r"\.*:\s*[\d.]+ \(sys:\s*[\d.]+ wall:\s*([\d.]+)\)",
+                      text)
+        out[name] = float(m.group(1)) if m else None
+    if out["ipopt"] is not None:
+        out["ipopt_per_iteration"] = out["ipopt"] / max(r.iterations, 1)
+        out["rest"] = first - build - out["ipopt"]
+    return out
+
+
 def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) -> dict:
     from .peers import solve_s_curve, solve_toppra, toppra_available
     from .phase_plane import solve_phase_plane
@@ -138,6 +176,9 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) 
            for m in ("convex", "toppra_interpolation", "toppra_collocation")}
     memory = _peak_rss_of_solve(problem.source, "convex", N) if problem.source else None
 
+    profiles = {"convex": profile(lambda: solve_convex(nojerk, N), "convex")}
+    if has_jerk:
+        profiles["jerk"] = profile(lambda: solve_jerk(problem, N), "jerk")
     throughput = {w: sweep_throughput(problem, 6 if quick else 40, w) for w in (1, 2)}
     speedup = throughput[2]["steady_rate"] / throughput[1]["steady_rate"]
 
@@ -165,7 +206,7 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) 
         "config": problem.source, "N": N, "reference_time_no_jerk": ref_free,
         "reference_time_jerk": ref_jerk, "methods": rows, "sweep": sweep,
         "solve_time_exponent": exponent, "time_to_accuracy": tta, "saving": saving,
-        "peak_memory_mb": memory, "sweep_throughput": {str(w): t for w, t in
+        "peak_memory_mb": memory, "profile": profiles, "sweep_throughput": {str(w): t for w, t in
                                                       throughput.items()},
         "targets": targets,
         "bench_time": time.perf_counter() - t_start,
@@ -243,6 +284,18 @@ def markdown(rep: dict) -> str:
     for x in rep["sweep"]:
         lines.append(f"| {x['method']} | {x['N']} | {100 * x['error']:+.5f} % | "
                      f"{100 * x['violation']:.3f} % | {x['solve_time']:.4f} |")
+    if rep.get("profile"):
+        lines += ["", "Where a cold solve's time goes [s] (Ipopt's timing statistics; the jerk "
+                  "solve's Ipopt figures are its jerk NLP's, its convex start is in 'rest'):",
+                  "", "| solve | total | build Ipopt solver | Ipopt | of it: linear systems | "
+                  "of it: function evaluations | iterations | Ipopt per iteration | rest |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for kind, pr in rep["profile"].items():
+            lines.append(
+                f"| {kind} | {pr['total']:.4f} | {pr['build']:.4f} | {_fmt(pr['ipopt'], '.4f')} "
+                f"| {_fmt(pr['linear_systems'], '.4f')} | "
+                f"{_fmt(pr['function_evaluations'], '.4f')} | {pr['iterations']} | "
+                f"{_fmt(pr.get('ipopt_per_iteration'), '.5f')} | {_fmt(pr.get('rest'), '.4f')} |")
     lines += ["", "| sweep throughput | tasks | wall [s] | tasks/s (all) | tasks/s (steady) |",
               "|---|---|---|---|---|"]
     for w, t in rep.get("sweep_throughput", {}).items():

@@ -171,6 +171,9 @@ def cmd_sweep(args) -> int:
 
         save_figure(plot_sweep(run.rows, sweep.keys, sweep.values), out / "sweep.png")
     print(f"wrote results.csv, sweep.json{', sweep.png' if run.rows else ''} to {out}/")
+    if counts.get("error"):
+        print(f"warning: {counts['error']} tasks stopped on an unexpected exception (a bug in "
+              "diamond_ocp; the message column of results.csv has it)", file=sys.stderr)
     if run.interrupted:
         print(f"interrupted: {run.total - len(run.rows)} tasks left; run the same command "
               "again to resume", file=sys.stderr)

@@ -68,7 +68,31 @@ def _ipopt(name: str, nlp: dict, max_iter: int):
         opts.update({"ipopt." + k: v for k, v in JERK_FALLBACK.items()})
     opts["ipopt.max_iter"] = max_iter
     opts["print_time"] = False
+    opts.update({"ipopt." + k: v for k, v in _profile_options.items()})
     return ca.nlpsol(name, "ipopt", nlp, opts)
+
+
+_profile_options: dict = {}
+
+
+class ipopt_timing:
+    """Context manager: solvers built inside it write Ipopt's timing statistics of each
+    solve to ``path`` (the last solve's survive), for bench's profile. The solver cache is
+    emptied on entry and exit, so that no profiling solver outlives it."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __enter__(self):
+        _solver_cache.clear()
+        _profile_options.update({"output_file": self.path, "file_print_level": 3,
+                                 "print_timing_statistics": "yes"})
+        return self
+
+    def __exit__(self, *exc):
+        _profile_options.clear()
+        _solver_cache.clear()
+        return False
 
 
 def _nlp(kind: str, N: int, extras: tuple = ()):

@@ -109,3 +109,10 @@ def test_bench_quick_writes_its_files(tmp_path, capsys):
     assert all(t["met"] in (True, False, None) for t in rep["targets"])
     assert rep["saving"]["vs_s_curve_convex"] > 0  # the optimum beats the S-curve
     assert "| convex |" in (out / "bench.md").read_text()
+    for kind in ("convex", "jerk"):  # the profile parsed Ipopt's timing statistics
+        pr = rep["profile"][kind]
+        assert pr["iterations"] > 0 and pr["build"] > 0
+        assert 0 < pr["linear_systems"] <= pr["ipopt"] <= pr["total"]
+    for w in ("1", "2"):
+        t = rep["sweep_throughput"][w]
+        assert t["tasks"] == t["solved"] and t["total_rate"] > 0
