@@ -41,6 +41,7 @@ import numpy as np
 
 from .coefficients import PathDynamics
 from .mpvc import velocity_b_max
+from .structured import Block, assemble
 from .transcription import NLPData
 
 H_FLOOR = 1e-7  # s: lower bound of an interval duration, keeps s⃛ = Δa/h finite
@@ -58,6 +59,7 @@ class JerkNLP:
     N: int
     nlp: dict
     extras: tuple = ()
+    derivatives: dict | None = None  # nlpsol options jac_g, hess_lag, where built
 
     def split(self, x: np.ndarray):
         N = self.N
@@ -84,60 +86,6 @@ def _rate_terms(kind, v, acc, jerk, terms):
 
 EXTRA_TERMS = {"joint_jerk": ("q_s", "q_ss", "q_sss"),
                "tau_rate": ("a2", "a1", "a2_s", "a1_s", "a0_s")}
-
-
-def build_jerk_nlp(N: int, extras: tuple = ()) -> JerkNLP:
-    b = ca.SX.sym("b", N + 1)
-    a = ca.SX.sym("a", N + 1)
-    c = ca.SX.sym("c", N + 1)
-    h = ca.SX.sym("h", N)
-    ds = ca.SX.sym("ds", N)
-    J = ca.SX.sym("J")
-    A2, A1, A0 = (ca.SX.sym(n, N + 1, 2) for n in ("A2", "A1", "A0"))
-    P = len(CHECK_FRACTIONS)
-    inner = [ca.SX.sym(n, N, 2 * P) for n in ("A2c", "A1c", "A0c", "dA2c", "dA1c", "dA0c")]
-    s_off = ca.SX.sym("s_off", N, P)  # expansion point of each check minus s_k
-    da = a[1:] - a[:-1]
-    g = [
-        c[1:] - c[:-1] - (a[:-1] + a[1:]) * h / 2,
-        (c[:-1] + c[1:]) * h / 2 - da * h**2 / 12 - ds,
-        c**2 - b,
-    ]
-    for i in range(2):
-        g.append(A2[:, i] * a + A1[:, i] * b + A0[:, i])
-    g += [da - J * h, da + J * h]
-    # torques inside the intervals (see module docstring)
-    ck, ak = c[:-1], a[:-1]
-    for j, th in enumerate(CHECK_FRACTIONS):
-        u = ck * th * h + ak * (th * h) ** 2 / 2 + da * th**3 * h**2 / 6 - s_off[:, j]
-        v = ck + ak * th * h + da * th**2 * h / 2
-        acc = ak + da * th
-        for i in range(2):
-            col = 2 * j + i
-            A2i = inner[0][:, col] + inner[3][:, col] * u
-            A1i = inner[1][:, col] + inner[4][:, col] * u
-            A0i = inner[2][:, col] + inner[5][:, col] * u
-            g.append(A2i * acc + A1i * v**2 + A0i)
-    p = [ds, J, ca.vec(A2), ca.vec(A1), ca.vec(A0), ca.vec(s_off),
-         *[ca.vec(m) for m in inner]]
-    # optional joint-jerk and torque-rate limits: at every node with the jerk of the
-    # interval after it and of the one before it, and at the check fractions
-    jerk = da / h
-    for kind in extras:
-        names = EXTRA_TERMS[kind]
-        after = [ca.SX.sym(f"{kind}_{n}", N + 1, 2) for n in names]
-        before = [ca.SX.sym(f"{kind}_{n}_left", N + 1, 2) for n in names]
-        at_checks = [ca.SX.sym(f"{kind}_{n}_c", N, 2 * P) for n in names]
-        p += [ca.vec(m) for m in after + before + at_checks]
-        g += _rate_terms(kind, c[:-1], a[:-1], jerk, [m[:-1, :] for m in after])
-        g += _rate_terms(kind, c[1:], a[1:], jerk, [m[1:, :] for m in before])
-        for j, th in enumerate(CHECK_FRACTIONS):
-            v = ck + ak * th * h + da * th**2 * h / 2
-            acc = ak + da * th
-            g += _rate_terms(kind, v, acc, jerk, [m[:, 2 * j: 2 * j + 2] for m in at_checks])
-    nlp = {"x": ca.vertcat(b, a, c, h), "p": ca.vertcat(*p), "f": ca.sum1(h),
-           "g": ca.vertcat(*g)}
-    return JerkNLP(N=N, nlp=nlp, extras=tuple(extras))
 
 
 def jerk_data(nlp: JerkNLP, dyn: PathDynamics, grid: np.ndarray, b0, a0, h0,
@@ -205,3 +153,119 @@ def rate_coefficients(dyn: PathDynamics, kind: str, s: np.ndarray) -> list[np.nd
         return [c.q_s, c.q_ss, dyn.q_sss(s)]
     a2_s, a1_s, a0_s = dyn.torque_terms_s(s)
     return [c.a2, c.a1, a2_s, a1_s, a0_s]
+
+
+# --- the NLP from one interval and one node (structured.py) --------------------------------
+
+def _interval_function(extras: tuple) -> ca.Function:
+    """The rows of one interval as an SX Function of (z, q, J): z = (a_k, c_k, a_k+1, c_k+1,
+    h_k), q the interval's parameters (ds_k, the P expansion offsets, the 6 check-point
+    coefficient blocks of 2P, then per extra limit its terms at the node after, the node
+    before and the check points). Rows: the two kinematic links, the two jerk bounds, the
+    check-point torques (fraction-major, then joint), then per extra limit its rows at the
+    start node (2 joints), the end node (2) and the check points (fraction-major)."""
+    P = len(CHECK_FRACTIONS)
+    z = ca.SX.sym("z", 5)
+    ak, ck, ak1, ck1, h = (z[i] for i in range(5))
+    n_q = 1 + P + 6 * 2 * P + sum((2 + 2 + 2 * P) * len(EXTRA_TERMS[k]) for k in extras)
+    q = ca.SX.sym("q", n_q)
+    J = ca.SX.sym("J")
+    ds, s_off = q[0], q[1:1 + P]
+    off = 1 + P
+    inner = []
+    for _ in range(6):
+        inner.append(q[off: off + 2 * P])
+        off += 2 * P
+    da = ak1 - ak
+    rows = [ck1 - ck - (ak + ak1) * h / 2,
+            (ck + ck1) * h / 2 - da * h**2 / 12 - ds,
+            da - J * h, da + J * h]
+    states = []
+    for j, th in enumerate(CHECK_FRACTIONS):
+        u = ck * th * h + ak * (th * h) ** 2 / 2 + da * th**3 * h**2 / 6 - s_off[j]
+        v = ck + ak * th * h + da * th**2 * h / 2
+        acc = ak + da * th
+        states.append((v, acc))
+        for i in range(2):
+            col = 2 * j + i
+            A2i = inner[0][col] + inner[3][col] * u
+            A1i = inner[1][col] + inner[4][col] * u
+            A0i = inner[2][col] + inner[5][col] * u
+            rows.append(A2i * acc + A1i * v**2 + A0i)
+    jerk = da / h
+    for kind in extras:
+        n = len(EXTRA_TERMS[kind])
+        blocks = []
+        for width in (2, 2, 2 * P):
+            blocks.append([q[off + m * width: off + (m + 1) * width].T for m in range(n)])
+            off += n * width
+        after, before, at_checks = blocks
+        rows += _rate_terms(kind, ck, ak, jerk, after)
+        rows += _rate_terms(kind, ck1, ak1, jerk, before)
+        for j, (v, acc) in enumerate(states):
+            rows += _rate_terms(kind, v, acc, jerk, [m[:, 2 * j: 2 * j + 2] for m in at_checks])
+    assert off == n_q
+    return ca.Function("jerk_interval", [z, q, J], [ca.vertcat(*rows)])
+
+
+def _node_function() -> ca.Function:
+    """Rows of one node, of z = (b_k, a_k, c_k) and q = (A2, A1, A0 of both joints): the
+    cone c² − b and the torques of joints 1 and 2."""
+    z = ca.SX.sym("z", 3)
+    q = ca.SX.sym("q", 6)
+    b, a, c = z[0], z[1], z[2]
+    return ca.Function("jerk_node", [z, q], [ca.vertcat(
+        c**2 - b, q[0] * a + q[2] * b + q[4], q[1] * a + q[3] * b + q[5])])
+
+
+def build_jerk_nlp(N: int, extras: tuple = ()) -> JerkNLP:
+    """The jerk NLP for N intervals (rows in the order jerk_data expects: the two
+    kinematic links, the cones, the node torques of joint 1 and of joint 2, the jerk
+    bounds, the check-point torques, the extra limits), assembled from one interval and one
+    node block with its derivatives (nlp.derivatives: nlpsol options)."""
+    P = len(CHECK_FRACTIONS)
+    x = ca.MX.sym("x", 4 * N + 3)
+    b, a, c, h = x[: N + 1], x[N + 1: 2 * N + 2], x[2 * N + 2: 3 * N + 3], x[3 * N + 3:]
+    sizes = [N, 1, 2 * (N + 1), 2 * (N + 1), 2 * (N + 1), N * P] + [N * 2 * P] * 6
+    for kind in extras:
+        n = len(EXTRA_TERMS[kind])
+        sizes += [2 * (N + 1)] * n + [2 * (N + 1)] * n + [N * 2 * P] * n
+    p = ca.MX.sym("p", sum(sizes))
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    part = [p[int(lo): int(hi)] for lo, hi in zip(bounds[:-1], bounds[1:])]
+    J = part[1]
+    A2, A1, A0 = (ca.reshape(m, N + 1, 2) for m in part[2:5])
+    q_rows = [part[0].T, ca.reshape(part[5], N, P).T]
+    q_rows += [ca.reshape(m, N, 2 * P).T for m in part[6:12]]
+    k = 12
+    for kind in extras:
+        n = len(EXTRA_TERMS[kind])
+        after = [ca.reshape(m, N + 1, 2) for m in part[k: k + n]]
+        before = [ca.reshape(m, N + 1, 2) for m in part[k + n: k + 2 * n]]
+        at_checks = [ca.reshape(m, N, 2 * P) for m in part[k + 2 * n: k + 3 * n]]
+        k += 3 * n
+        q_rows += [m[:-1, :].T for m in after] + [m[1:, :].T for m in before]
+        q_rows += [m.T for m in at_checks]
+    F_i = _interval_function(tuple(extras))
+    R = F_i.size1_out(0)
+    kk, kn = np.arange(N), np.arange(N + 1)
+    r = np.arange(R)[:, None]
+    n_g = 2 * N + 3 * (N + 1) + (R - 2) * N
+    z = ca.SX.sym("z", 5)
+    duration = ca.Function("jerk_interval_time",
+                           [z] + [ca.SX.sym(f"q{i}", F_i.sparsity_in(i)) for i in (1, 2)],
+                           [z[4]])
+    interval = Block(
+        fun=F_i, z=ca.vertcat(a[:-1].T, c[:-1].T, a[1:].T, c[1:].T, h.T),
+        params=[ca.vertcat(*q_rows), J],
+        var=np.array([N + 1, 2 * N + 2, N + 2, 2 * N + 3, 3 * N + 3])[:, None] + kk,
+        row=np.where(r < 2, r * N + kk, 2 * N + 3 * (N + 1) + (r - 2) * N + kk),
+        objective=duration)
+    node = Block(
+        fun=_node_function(), z=ca.vertcat(b.T, a.T, c.T),
+        params=[ca.vertcat(A2[:, 0].T, A2[:, 1].T, A1[:, 0].T, A1[:, 1].T, A0[:, 0].T,
+                           A0[:, 1].T)],
+        var=np.array([0, N + 1, 2 * N + 2])[:, None] + kn,
+        row=2 * N + np.arange(3)[:, None] * (N + 1) + kn)
+    nlp, derivatives = assemble(x, p, [interval, node], n_g)
+    return JerkNLP(N=N, nlp=nlp, extras=tuple(extras), derivatives=derivatives)

@@ -31,6 +31,9 @@ IPOPT_OPTIONS = {
 # The convex NLP is convex: Mehrotra's predictor-corrector halves the iterations at N = 800
 # (45 -> 23) and leaves T unchanged (to 1e-10). It made the non-convex jerk NLP diverge.
 CONVEX_OPTIONS = {"mehrotra_algorithm": "yes"}
+# The convex solve that only starts the jerk solve: its solution is resampled on another
+# grid and moved by the jerk NLP, so 1e-6 is plenty (the jerk T is unchanged to 1e-10).
+CONVEX_START_OPTIONS = {"tol": 1e-6, "acceptable_tol": 1e-4}
 JERK_OPTIONS = {"tol": 1e-10, "mu_strategy": "monotone", "mu_init": 1e-3}
 JERK_FALLBACK = {"tol": 1e-10, "mu_strategy": "adaptive"}
 JERK_PRIMARY_MAX_ITER = 400  # the first attempt gives way to the fallback after this many
@@ -56,12 +59,16 @@ BACKOFF_TOL = 2e-3
 BACKOFF_ROUNDS = 3
 
 
-def _ipopt(name: str, nlp: dict, max_iter: int):
+def _ipopt(name: str, nlp: dict, max_iter: int, derivatives: dict | None = None):
+    """An Ipopt nlpsol; derivatives: prebuilt jac_g / hess_lag Functions (else CasADi
+    derives them from the NLP)."""
     import casadi as ca
 
     opts = {"ipopt." + k: v for k, v in IPOPT_OPTIONS.items()}
-    if name == "convex":
+    if name in ("convex", "convex_start"):
         opts.update({"ipopt." + k: v for k, v in CONVEX_OPTIONS.items()})
+    if name == "convex_start":
+        opts.update({"ipopt." + k: v for k, v in CONVEX_START_OPTIONS.items()})
     elif name == "jerk":
         opts.update({"ipopt." + k: v for k, v in JERK_OPTIONS.items()})
     elif name == "jerk_fallback":
@@ -69,6 +76,7 @@ def _ipopt(name: str, nlp: dict, max_iter: int):
     opts["ipopt.max_iter"] = max_iter
     opts["print_time"] = False
     opts.update({"ipopt." + k: v for k, v in _profile_options.items()})
+    opts.update(derivatives or {})
     return ca.nlpsol(name, "ipopt", nlp, opts)
 
 
@@ -115,8 +123,9 @@ def _cached(kind: str, N: int, max_iter: int, extras: tuple = ()):
     "jerk_fallback" is the jerk NLP with the fallback options."""
     key = (kind, N, max_iter, extras)
     if key not in _solver_cache:
-        nlp = _nlp("convex" if kind == "convex" else "jerk", N, extras)
-        _solver_cache[key] = (nlp, _ipopt(kind, nlp.nlp, max_iter))
+        nlp = _nlp("convex" if kind.startswith("convex") else "jerk", N, extras)
+        _solver_cache[key] = (nlp, _ipopt(kind, nlp.nlp, max_iter,
+                                          getattr(nlp, "derivatives", None)))
     return _solver_cache[key]
 
 
@@ -156,8 +165,8 @@ def _finish(method, N, status, profile, stats, t0, dyn, **info) -> Result:
 def solve_convex(problem: Problem, N: int, dyn=None, backoff: bool = True) -> Result:
     """Time-optimal trajectory under torque and joint-speed limits (convex NLP).
 
-    backoff=False skips the re-solves that make the limits hold between the nodes (for a
-    starting guess, where limits to 1e-3 between nodes do not matter)."""
+    backoff=False is the solve of a starting guess (for the jerk method): no re-solves to
+    make the limits hold between the nodes, and Ipopt's tolerance CONVEX_START_OPTIONS."""
     from .coefficients import PathDynamics, make_grid
     from .mpvc import check_static
     from .profile import LinearAccelerationProfile
@@ -167,7 +176,7 @@ def solve_convex(problem: Problem, N: int, dyn=None, backoff: bool = True) -> Re
     dyn = dyn or PathDynamics(problem)
     check_static(dyn)
     grid = make_grid(dyn.path, N)
-    nlp, solver = _cached("convex", N, problem.solver.max_iter)
+    nlp, solver = _cached("convex" if backoff else "convex_start", N, problem.solver.max_iter)
     data = nlp_data(nlp, dyn, grid, guess_from_nodes(grid, _initial_b(dyn, grid)))
     rounds = 0
     while True:

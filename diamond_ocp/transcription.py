@@ -23,7 +23,8 @@ duration of the reconstructed trajectory. (The jerk-limited, non-convex variant 
 jerk_transcription.py.)
 
 The coefficients are NLP parameters, so one built solver serves every robot, path and
-limit with the same N.
+limit with the same N. The rows are written once per interval and once per node and the
+NLP, its Jacobian and its Lagrangian Hessian are assembled from them (structured.py).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import numpy as np
 
 from .coefficients import PathDynamics
 from .mpvc import velocity_b_max
+from .structured import Block, assemble
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,7 @@ class TimeOptimalNLP:
 
     N: int
     nlp: dict
+    derivatives: dict | None = None  # nlpsol options jac_g, hess_lag
 
     def split(self, x: np.ndarray):
         """(b, a, c, c_mid) from the stacked decision vector."""
@@ -50,28 +53,68 @@ class TimeOptimalNLP:
         return x[: N + 1], x[N + 1: 2 * N + 2], x[2 * N + 2: 3 * N + 3], x[3 * N + 3:]
 
 
+def _interval_function() -> tuple[ca.Function, ca.Function]:
+    """Rows and objective of one interval: z = (b_k, a_k, c_k, c_mid_k, b_k+1, a_k+1,
+    c_k+1), q = (Δs_k, midpoint A2, A1, A0 of joints 1 and 2, midpoint q'² of both).
+    Rows: the link, the midpoint torques of joints 1 and 2, the midpoint joint speeds of
+    joints 1 and 2, the midpoint cone."""
+    z = ca.SX.sym("z", 7)
+    q = ca.SX.sym("q", 9)
+    b0, a0, c0, cm, b1, a1, c1 = (z[i] for i in range(7))
+    ds = q[0]
+    bm = b0 + ds * (3 * a0 + a1) / 4
+    am = (a0 + a1) / 2
+    rows = [b1 - b0 - ds * (a0 + a1)]
+    rows += [q[1 + i] * am + q[3 + i] * bm + q[5 + i] for i in range(2)]
+    rows += [q[7 + i] * bm for i in range(2)]
+    rows += [cm**2 - bm]
+    dt = ds / (c0 + cm) + ds / (cm + c1)
+    return (ca.Function("convex_interval", [z, q], [ca.vertcat(*rows)]),
+            ca.Function("convex_interval_time", [z, q], [dt]))
+
+
+def _node_function() -> ca.Function:
+    """Rows of one node, z = (b_k, a_k, c_k), q = (A2, A1, A0 of joints 1 and 2): the
+    torques of joints 1 and 2 and the cone c² − b."""
+    z = ca.SX.sym("z", 3)
+    q = ca.SX.sym("q", 6)
+    b, a, c = z[0], z[1], z[2]
+    return ca.Function("convex_node", [z, q], [ca.vertcat(
+        q[0] * a + q[2] * b + q[4], q[1] * a + q[3] * b + q[5], c**2 - b)])
+
+
 def build_nlp(N: int) -> TimeOptimalNLP:
-    b = ca.SX.sym("b", N + 1)
-    a = ca.SX.sym("a", N + 1)
-    c = ca.SX.sym("c", N + 1)
-    cm = ca.SX.sym("c_mid", N)
-    ds = ca.SX.sym("ds", N)
-    node = [ca.SX.sym(n, N + 1, 2) for n in ("A2", "A1", "A0")]
-    mid = [ca.SX.sym(n + "_mid", N, 2) for n in ("A2", "A1", "A0", "QS2")]
-    bm = b[:-1] + ds * (3 * a[:-1] + a[1:]) / 4
-    am = (a[:-1] + a[1:]) / 2
-    link = b[1:] - b[:-1] - ds * (a[:-1] + a[1:])
-    dt = ds / (c[:-1] + cm) + ds / (cm + c[1:])
-    g = [link]
-    for i in range(2):
-        g.append(node[0][:, i] * a + node[1][:, i] * b + node[2][:, i])
-        g.append(mid[0][:, i] * am + mid[1][:, i] * bm + mid[2][:, i])
-    for i in range(2):
-        g.append(mid[3][:, i] * bm)
-    g += [c**2 - b, cm**2 - bm]
-    p = ca.vertcat(ds, *[ca.vec(m) for m in node + mid])
-    nlp = {"x": ca.vertcat(b, a, c, cm), "p": p, "f": ca.sum1(dt), "g": ca.vertcat(*g)}
-    return TimeOptimalNLP(N=N, nlp=nlp)
+    """The convex NLP for N intervals, assembled from one interval and one node block
+    (structured.py). Rows: N links; per joint its N+1 node torques then N midpoint torques;
+    the midpoint joint speeds of joint 1 then joint 2 (N each); the N+1 node cones and the
+    N midpoint cones."""
+    x = ca.MX.sym("x", 4 * N + 3)
+    b, a, c, cm = x[: N + 1], x[N + 1: 2 * N + 2], x[2 * N + 2: 3 * N + 3], x[3 * N + 3:]
+    sizes = [N] + [2 * (N + 1)] * 3 + [2 * N] * 4
+    p = ca.MX.sym("p", sum(sizes))
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    part = [p[int(lo): int(hi)] for lo, hi in zip(bounds[:-1], bounds[1:])]
+    node = [ca.reshape(m, N + 1, 2) for m in part[1:4]]
+    mid = [ca.reshape(m, N, 2) for m in part[4:8]]
+    kk, kn = np.arange(N), np.arange(N + 1)
+    tau0 = [N + i * (2 * N + 1) for i in range(2)]   # first node torque row of joint i
+    vel0 = N + 2 * (2 * N + 1)
+    cone0 = vel0 + 2 * N
+    F_i, T_i = _interval_function()
+    interval = Block(
+        fun=F_i, z=ca.vertcat(b[:-1].T, a[:-1].T, c[:-1].T, cm.T, b[1:].T, a[1:].T, c[1:].T),
+        params=[ca.vertcat(part[0].T, *[m[:, i].T for m in mid for i in range(2)])],
+        var=np.array([0, N + 1, 2 * N + 2, 3 * N + 3, 1, N + 2, 2 * N + 3])[:, None] + kk,
+        row=np.vstack([kk, tau0[0] + N + 1 + kk, tau0[1] + N + 1 + kk, vel0 + kk,
+                       vel0 + N + kk, cone0 + N + 1 + kk]),
+        objective=T_i)
+    nodes = Block(
+        fun=_node_function(), z=ca.vertcat(b.T, a.T, c.T),
+        params=[ca.vertcat(*[m[:, i].T for m in node for i in range(2)])],
+        var=np.array([0, N + 1, 2 * N + 2])[:, None] + kn,
+        row=np.vstack([tau0[0] + kn, tau0[1] + kn, cone0 + kn]))
+    nlp, derivatives = assemble(x, p, [interval, nodes], cone0 + 2 * N + 1, expand=True)
+    return TimeOptimalNLP(N=N, nlp=nlp, derivatives=derivatives)
 
 
 @dataclass(frozen=True)

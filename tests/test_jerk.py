@@ -43,8 +43,9 @@ def test_never_faster_than_convex(jerk_cases, jerk_solved):
     for name, r in jerk_solved.items():
         tc = solve(jerk_cases[name], "convex", 200).traversal_time
         assert r.traversal_time >= tc * (1 - 1e-6), name
-        # its starting convex solve skips the back-off, so it is at most as long as tc
-        assert r.info["convex_time"] <= tc * (1 + 1e-9)
+        # its starting convex solve skips the back-off, so it is at most as long as tc, up
+        # to its looser Ipopt tolerance (solvers.CONVEX_START_OPTIONS: 4e-8 seen)
+        assert r.info["convex_time"] <= tc * (1 + 1e-6)
 
 
 def test_converges_with_N(battery):
