@@ -215,6 +215,14 @@ def interval_excess(profile, dyn):
     return tau_excess, qd / lim.qd_max
 
 
+# The jerk NLP starts from the convex solution slowed down START_TIME_SCALE times in time
+# (ṡ/λ, s̈/λ², s⃛/λ³, the dynamic part of the torques /λ²): well inside the torque limits
+# and nearly inside the jerk limit, so Ipopt starts from the interior and only speeds it
+# up, instead of first pulling a trajectory far outside the jerk limit (where the convex
+# solution is) back in. Battery task, N = 200, Ipopt iterations for jerk_max = 500, 1e3,
+# 1e4, 1e5, 1e7 m/s³: λ = 1: 125, 108, 77, 172, 400 + 262 (fallback); λ = 1.5: 31, 29, 37,
+# 108, 190; λ = 2: 25, 25, 34, 95, 105; λ = 3: 28, 26, 36, 51, 400 + 171. Same optimum.
+START_TIME_SCALE = 2.0
 RAMP_RESOLUTION = 3   # intervals at least in a jerk ramp from (to) rest at the path ends
 RAMP_GROWTH = 1.5     # growth of the interval durations away from the ends
 # Shortest end interval, as a share of the uniform one: a ramp much shorter than the grid
@@ -272,7 +280,7 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
 
     1. the convex problem on the usual grid; 2. a new grid of N intervals equally spaced in
     the convex solution's time; 3. the jerk NLP (jerk_transcription.py) on it, started from
-    the convex solution sampled at the new nodes.
+    the convex solution sampled at the new nodes and slowed down START_TIME_SCALE times.
     """
     from .coefficients import PathDynamics
     from .jerk_transcription import CHECK_FRACTIONS, jerk_data
@@ -300,7 +308,9 @@ def solve_jerk(problem: Problem, N: int, dyn=None) -> Result:
                                   ("tau_rate", problem.limits.tau_rate_max)) if v is not None)
     nlp, solver = _cached("jerk", N, min(problem.solver.max_iter, JERK_PRIMARY_MAX_ITER),
                           extras)
-    data = jerk_data(nlp, dyn, grid, sd**2, sdd, h, s_check.reshape(N, -1))
+    lam = START_TIME_SCALE  # the start: the convex solution slowed down (see there)
+    data = jerk_data(nlp, dyn, grid, (sd / lam) ** 2, sdd / lam**2, h * lam,
+                     s_check.reshape(N, -1))
     status, x, stats, f = _call(solver, data)
     attempts = [(stats["return_status"], int(stats["iter_count"]))]
     if not status.ok:
