@@ -8,7 +8,7 @@ velocity curve and the phase-plane baseline all read the same arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import casadi as ca
 import numpy as np
@@ -56,24 +56,33 @@ class Coefficients:
         return self.a2 * sdd + self.a1 * sd2 + self.a0
 
 
+@lru_cache(maxsize=16)
+def _model_along_path(robot, path_spec):
+    """The model, the path and the CasADi Functions of them for one (robot, path): built
+    once per process for repeated solves of the same task (a model and path are immutable;
+    building them is ~15 ms of a 90 ms convex solve)."""
+    model = DiamondModel(robot)
+    path = build_path(path_spec)
+    s = ca.SX.sym("s")
+    f, f_s, f_ss, _ = path.casadi_function()(s)
+    q, q_s, q_ss, a2, a1, a0, _ = model.path_terms(f, f_s, f_ss)
+    # CasADi Function s -> (f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0), each (2, 1);
+    # usable symbolically (e.g. in a time-domain transcription)
+    terms = ca.Function("terms", [s], [f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0])
+    torque_terms_s = ca.Function(
+        "torque_terms_s", [s], [ca.jacobian(x, s) for x in (a2, a1, a0)])
+    q_sss = ca.Function("q_sss", [s], [ca.jacobian(q_ss, s)])
+    cond = ca.Function("cond", [s], [model.conditioning(f)])
+    return model, path, terms, torque_terms_s, q_sss, cond
+
+
 class PathDynamics:
     """The robot model along one path: r = f(s) composed with the CasADi model."""
 
     def __init__(self, problem: Problem):
         self.problem = problem
-        self.model = DiamondModel(problem.robot)
-        self.path: Path = build_path(problem.path)
-        s = ca.SX.sym("s")
-        f, f_s, f_ss, _ = self.path.casadi_function()(s)
-        q, q_s, q_ss, a2, a1, a0, _ = self.model.path_terms(f, f_s, f_ss)
-        # CasADi Function s -> (f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0), each (2, 1);
-        # usable symbolically (e.g. in a time-domain transcription)
-        self.terms = ca.Function(
-            "terms", [s], [f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0])
-        self._torque_terms_s = ca.Function(
-            "torque_terms_s", [s], [ca.jacobian(x, s) for x in (a2, a1, a0)])
-        self._q_sss = ca.Function("q_sss", [s], [ca.jacobian(q_ss, s)])
-        self._cond = ca.Function("cond", [s], [self.model.conditioning(f)])
+        (self.model, self.path, self.terms, self._torque_terms_s, self._q_sss,
+         self._cond) = _model_along_path(problem.robot, problem.path)
         self.check_workspace()
 
     @property
