@@ -120,3 +120,12 @@ def test_summary_reports_active_constraints(battery):
     for run in act["intervals"]:
         assert 0 <= run["t_start"] <= run["t_end"] <= r.traversal_time
         assert run["constraint"] in frac
+
+
+def test_jerk_start_inside_the_limits_keeps_ipopt_short(jerk_solved):
+    """The slowed-down convex start (solvers.START_TIME_SCALE) lets Ipopt finish in 23–37
+    iterations on these tasks (108 on the battery task from the convex solution itself);
+    a deterministic count, not a timing. 60 leaves room for another BLAS."""
+    for name, r in jerk_solved.items():
+        assert r.info["attempts"] == [("Solve_Succeeded", r.iterations)], name
+        assert r.iterations < 60, (name, r.iterations)
