@@ -14,12 +14,13 @@ from .result import Result, Status
 # Ipopt settings. tol is Ipopt's (scaled) NLP error; the objective is the traversal time in
 # seconds (~0.1–1 s). The convex NLP needs 1e-12: at 1e-10 Ipopt stops 1e-4 short of the
 # optimum at N = 3200 (measured). The jerk NLP (JERK_OPTIONS) converges to 1e-5 of its
-# optimum at 1e-10 and takes 4x the iterations at 1e-12; from the convex start, far from
-# jerk-feasible, the monotone barrier strategy with a small initial barrier avoids the long
-# excursions (objective up to 20x the optimum, restoration phases) of the adaptive one:
-# 107 instead of 310 iterations on the battery task. Where it fails (seen at jerk_max =
-# 1e7 m/s³, which leaves the jerk limit almost inactive) the adaptive strategy is tried
-# from the same start (JERK_FALLBACK).
+# optimum at 1e-10 and takes 4x the iterations at 1e-12. The monotone barrier strategy with
+# a small initial barrier avoided the long excursions of the adaptive one (objective up to
+# 20x the optimum, restoration phases) from the unscaled convex start: 107 instead of 310
+# iterations on the battery task. From the slowed-down start (START_TIME_SCALE) it is still
+# the better one: 25, 34, 95, 105 iterations at jerk_max = 1e3, 1e4, 1e5, 1e7 m/s³ against
+# 24, 55, 83, 390 adaptive; mu_init 1e-2 or 1e-4 were not better overall. Where it fails,
+# the adaptive strategy is tried from the same start (JERK_FALLBACK).
 IPOPT_OPTIONS = {
     "tol": 1e-12,
     "acceptable_tol": 1e-9,
