@@ -244,3 +244,20 @@ def test_ctrl_c_and_a_killed_worker_lose_nothing(tmp_path):
     rows = read_results(out / RESULTS)
     assert sorted(r["task"] for r in rows) == list(range(12))
     assert all(r["status"] == "optimal" or r["status"] == "acceptable" for r in rows), rows
+
+
+def test_progress_reports_rate_and_eta():
+    """Without a terminal the bar writes a line per tenth of the sweep, with rate and ETA."""
+    import io
+
+    from diamond_ocp.sweep import Progress
+
+    out = io.StringIO()
+    bar = Progress(total=20, already=5, stream=out)
+    for _ in range(15):
+        bar.update()
+    bar.close()
+    lines = out.getvalue().splitlines()
+    assert 5 <= len(lines) <= 10
+    assert lines[-1].startswith("sweep [") and "20/20" in lines[-1]
+    assert "tasks/s" in lines[-1] and "ETA" in lines[-1]
