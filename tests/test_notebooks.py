@@ -9,10 +9,10 @@ from .conftest import ROOT
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
-def test_the_four_notebooks_exist():
+def test_the_notebooks_exist():
     assert [p.name for p in NOTEBOOKS] == [
         "01_quickstart.ipynb", "02_phase_plane_vs_ocp.ipynb", "03_jerk_limits.ipynb",
-        "04_battery_sorting.ipynb"]
+        "04_battery_sorting.ipynb", "05_sweeps.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
