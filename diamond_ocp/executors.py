@@ -23,7 +23,7 @@ from collections import deque
 from typing import Iterable, Iterator
 
 from .errors import ConfigError, DiamondError
-from .sweep import CRASHED, run_task
+from .sweep import CRASHED, blank_row, run_task
 
 MAX_ATTEMPTS = 2
 
@@ -37,11 +37,7 @@ CONNECT_TIMEOUT = "10s"   # to reach a Dask scheduler
 
 
 def _crashed_row(index, values, method, N, why):
-    return {"task": index, **values, "method": method or "", "N": N or "",
-            "status": CRASHED, "traversal_time": float("nan"), "solve_time": float("nan"),
-            "iterations": "", "peak_torque_ratio": float("nan"),
-            "peak_velocity_ratio": float("nan"), "peak_jerk_ratio": float("nan"),
-            "message": why}
+    return blank_row(index, values, method, N, status=CRASHED, message=why)
 
 
 def run_serial(base, tasks: Iterable, method, N) -> Iterator[dict]:

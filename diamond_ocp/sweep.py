@@ -209,6 +209,15 @@ def apply(base: Mapping[str, Any], values: Mapping[str, float]) -> dict:
 
 # --- one task ----------------------------------------------------------------------------
 
+def blank_row(index: int, values: Mapping[str, float], method, N, status: str = "",
+              message: str = "") -> dict:
+    """A row with the task's identity and no results (NaN times and ratios)."""
+    return {"task": index, **values, "method": method or "", "N": N or "", "status": status,
+            "traversal_time": math.nan, "solve_time": math.nan, "iterations": "",
+            "peak_torque_ratio": math.nan, "peak_velocity_ratio": math.nan,
+            "peak_jerk_ratio": math.nan, "message": message}
+
+
 def run_task(base: Mapping[str, Any], index: int, values: Mapping[str, float],
              method: str | None, N: int | None) -> dict:
     """Solve one task and return its row (never raises for a bad or failed task).
@@ -218,10 +227,7 @@ def run_task(base: Mapping[str, Any], index: int, values: Mapping[str, float],
     from .config import problem_from_dict
     from .solvers import solve
 
-    row = {"task": index, **values, "method": method or "", "N": N or "", "status": "",
-           "traversal_time": math.nan, "solve_time": math.nan, "iterations": "",
-           "peak_torque_ratio": math.nan, "peak_velocity_ratio": math.nan,
-           "peak_jerk_ratio": math.nan, "message": ""}
+    row = blank_row(index, values, method, N)
     try:
         problem = problem_from_dict(apply(base, values))
         row["method"] = method or problem.solver.method
