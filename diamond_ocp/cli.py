@@ -56,8 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "(resumable)")
     w.add_argument("config", help="base YAML config (SPEC §5)")
     w.add_argument("sweep", help="YAML sweep: the keys to vary and their values")
-    w.add_argument("--out", help="output directory (default: out/<config stem>/sweep_<sweep "
-                   "stem>/)")
+    w.add_argument("--out", help="output directory (default: out/<config stem>/<sweep stem>/)")
     w.add_argument("--workers", type=_workers, help="local worker processes (default: all "
                    "cores; 1: in this process)")
     w.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. "
@@ -144,7 +143,7 @@ def cmd_sweep(args) -> int:
     problem = load_config(args.config)
     sweep = load_sweep(args.sweep)
     out = (Path(args.out) if args.out else
-           Path("out") / Path(args.config).stem / f"sweep_{Path(args.sweep).stem}")
+           Path("out") / Path(args.config).stem / Path(args.sweep).stem)
     run = run_sweep(problem, sweep, out, workers=args.workers, scheduler=args.scheduler)
     counts: dict = {}
     for r in run.rows:
