@@ -8,7 +8,7 @@ velocity curve and the phase-plane baseline all read the same arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -76,6 +76,23 @@ def _model_along_path(robot, path_spec):
     return model, path, terms, torque_terms_s, q_sss, cond
 
 
+def _evaluate(terms: ca.Function, s) -> Coefficients:
+    s = np.atleast_1d(np.asarray(s, dtype=float))
+    outs = terms(s.reshape(1, -1))
+    return Coefficients(s, *[np.asarray(o).T for o in outs])  # each (n, 2)
+
+
+@lru_cache(maxsize=16)
+def _fine(robot, path_spec) -> Coefficients:
+    _, path, terms, *_ = _model_along_path(robot, path_spec)
+    n = max(int(np.ceil(path.length / WORKSPACE_CHECK_STEP)), 200)
+    c = _evaluate(terms, np.unique(np.concatenate([np.linspace(0, path.length, n + 1),
+                                                   path.joints])))
+    for array in vars(c).values():  # shared by every PathDynamics of this task
+        array.flags.writeable = False
+    return c
+
+
 class PathDynamics:
     """The robot model along one path: r = f(s) composed with the CasADi model."""
 
@@ -91,10 +108,7 @@ class PathDynamics:
 
     def at(self, s) -> Coefficients:
         """Evaluate every term at the path parameters s (m), shape (n,)."""
-        s = np.atleast_1d(np.asarray(s, dtype=float))
-        outs = self.terms(s.reshape(1, -1))
-        arrays = [np.asarray(o).T for o in outs]  # each (n, 2)
-        return Coefficients(s, *arrays)
+        return _evaluate(self.terms, s)
 
     def torque_terms_s(self, s):
         """d/ds of a2, a1, a0 at s (m): three arrays (n, 2), by CasADi AD (through f_sss)."""
@@ -106,12 +120,11 @@ class PathDynamics:
         s = np.atleast_1d(np.asarray(s, dtype=float))
         return np.asarray(self._q_sss(s.reshape(1, -1))).T
 
-    @cached_property
+    @property
     def fine(self) -> Coefficients:
-        """Terms on the dense workspace-check grid (used for checks and the MPVC plot)."""
-        n = max(int(np.ceil(self.length / WORKSPACE_CHECK_STEP)), 200)
-        return self.at(np.unique(np.concatenate([np.linspace(0, self.length, n + 1),
-                                                 self.path.joints])))
+        """Terms on the dense workspace-check grid (used for checks and the MPVC plot);
+        computed once per (robot, path), read-only."""
+        return _fine(self.problem.robot, self.problem.path)
 
     def check_workspace(self) -> None:
         """Raise PathError where the path leaves the workspace or nears a singularity."""
