@@ -18,8 +18,10 @@ as they are — torque linear in (a, b) at the nodes, joint speed as a bound on 
 jerk limit is linear too: −J h_k ≤ a_{k+1} − a_k ≤ J h_k. Rest to rest with s̈ = 0 at both
 ends: b_0 = b_N = 0, a_0 = a_N = 0; a start from rest is just an interval with c_0 = 0, no
 degenerate case. The objective is T = Σ h_k, exact. The problem is non-convex through the
-kinematic equalities; it is started from the convex solution on the same grid
-(sequential scheme: convex solve, then this NLP warm-started from it).
+kinematic equalities; it is started from the convex solution resampled on this grid and
+slowed down in time (sequential scheme, solvers.solve_jerk: convex solve, then this NLP).
+The rows are written once per interval and once per node, and the NLP and its derivatives
+assembled from them (structured.py).
 
 Between the nodes the torque follows the cubic s(t); it is also imposed at the fractions
 ϑ ∈ CHECK_FRACTIONS of each interval in time, τ = ϑ h_k, where the state is polynomial in
