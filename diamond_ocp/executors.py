@@ -25,15 +25,13 @@ from typing import Iterable, Iterator
 from .errors import ConfigError, DiamondError
 from .sweep import CRASHED, blank_row, run_task
 
-MAX_ATTEMPTS = 2
+MAX_ATTEMPTS = 2          # tries of a task whose worker died before it is a "crashed" row
+IN_FLIGHT_PER_WORKER = 4  # tasks queued per worker: keeps workers busy, memory bounded
+CONNECT_TIMEOUT = "10s"   # to reach a Dask scheduler
 
 
 class SweepError(DiamondError):
     """The sweep cannot run at all (its workers cannot start); exit status 1."""
-
-
-IN_FLIGHT_PER_WORKER = 4  # tasks queued per worker: keeps workers busy, memory bounded
-CONNECT_TIMEOUT = "10s"   # to reach a Dask scheduler
 
 
 def _crashed_row(index, values, method, N, why):
