@@ -3,8 +3,9 @@ S-curve — traversal time, accuracy, limit violation at 1 kHz, solve time, memo
 
     python -m diamond_ocp bench CONFIG [--out DIR]
 
-Timings are wall-clock on this machine: cold = first call with construction (fresh model,
-empty solver cache), warm = median of repeated calls with the built solver reused.
+Timings are wall-clock on this machine: cold = first call with every cache emptied (model
+along the path, symbolic NLP and Ipopt solver built again, as in a fresh process but with
+the libraries loaded), warm = median of repeated calls with them reused.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def _timed(fn, repeats: int):
 def _cold_and_warm(make, repeats):
     from . import solvers
 
-    solvers._solver_cache.clear()
+    solvers.clear_caches()  # cold: model, symbolic NLP and solver all built again
     t0 = time.perf_counter()
     r = make()
     cold = time.perf_counter() - t0

@@ -49,6 +49,17 @@ _STATUS = {
 _solver_cache: dict = {}
 _nlp_cache: dict = {}
 
+
+def clear_caches() -> None:
+    """Forget every built solver, symbolic NLP and model along a path (the next solve
+    builds everything again, as in a fresh process)."""
+    from . import coefficients
+
+    _solver_cache.clear()
+    _nlp_cache.clear()
+    coefficients._model_along_path.cache_clear()
+    coefficients._fine.cache_clear()
+
 # Limits are verified on the continuous trajectory at BACKOFF_SAMPLES points per interval;
 # where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that interval
 # are backed off and the NLP is solved again from its solution, at most BACKOFF_ROUNDS times.
@@ -86,14 +97,15 @@ _profile_options: dict = {}
 
 class ipopt_timing:
     """Context manager: solvers built inside it write Ipopt's timing statistics of each
-    solve to ``path`` (the last solve's survive), for bench's profile. The solver cache is
-    emptied on entry and exit, so that no profiling solver outlives it."""
+    solve to ``path`` (the last solve's survive), for bench's profile. Every cache is
+    emptied on entry (a cold start), the solver cache on exit too (no profiling solver
+    outlives it)."""
 
     def __init__(self, path):
         self.path = str(path)
 
     def __enter__(self):
-        _solver_cache.clear()
+        clear_caches()
         _profile_options.update({"output_file": self.path, "file_print_level": 3,
                                  "print_timing_statistics": "yes"})
         return self
