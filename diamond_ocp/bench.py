@@ -96,7 +96,7 @@ def profile(make, kind: str) -> dict:
             key = next(k for k in solvers._solver_cache if k[0] == kind)
             t0 = time.perf_counter()
             nlp, _ = solvers._solver_cache[key]
-            solvers._ipopt(kind, nlp.nlp, key[2], getattr(nlp, "derivatives", None))
+            solvers._ipopt(kind, nlp.nlp, key[2], nlp.derivatives)
             build = time.perf_counter() - t0
     out = {"total": first, "build": build, "iterations": r.iterations}
     for name, label in _TIMERS.items():

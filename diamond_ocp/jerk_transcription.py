@@ -43,7 +43,7 @@ import numpy as np
 
 from .coefficients import PathDynamics
 from .mpvc import velocity_b_max
-from .structured import Block, assemble
+from .structured import Block, assemble, parameters
 from .transcription import NLPData
 
 H_FLOOR = 1e-7  # s: lower bound of an interval duration, keeps s⃛ = Δa/h finite
@@ -232,9 +232,7 @@ def build_jerk_nlp(N: int, extras: tuple = ()) -> JerkNLP:
     for kind in extras:
         n = len(EXTRA_TERMS[kind])
         sizes += [2 * (N + 1)] * n + [2 * (N + 1)] * n + [N * 2 * P] * n
-    p = ca.MX.sym("p", sum(sizes))
-    bounds = np.concatenate([[0], np.cumsum(sizes)])
-    part = [p[int(lo): int(hi)] for lo, hi in zip(bounds[:-1], bounds[1:])]
+    p, part = parameters(sizes)
     J = part[1]
     A2, A1, A0 = (ca.reshape(m, N + 1, 2) for m in part[2:5])
     q_rows = [part[0].T, ca.reshape(part[5], N, P).T]

@@ -293,8 +293,9 @@ def plot_sweep(rows: list, keys, values, ax=None):
         ax.plot(x, T * 1e3, "o-")
         bad = [i for i in range(len(x)) if i in by_task and by_task[i]["status"] not in ok]
         if bad:
-            ax.plot(x[bad], np.full(len(bad), np.nanmin(T * 1e3) if np.isfinite(T).any()
-                                    else 0.0), "rx", label="invalid or failed (status in results.csv)")
+            floor = np.nanmin(T * 1e3) if np.isfinite(T).any() else 0.0
+            ax.plot(x[bad], np.full(len(bad), floor), "rx",
+                    label="invalid or failed (status in results.csv)")
             ax.legend()
         ax.set_xlabel(label(keys[0]))
         ax.set_ylabel("traversal time [ms]")

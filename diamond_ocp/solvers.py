@@ -137,8 +137,7 @@ def _cached(kind: str, N: int, max_iter: int, extras: tuple = ()):
     key = (kind, N, max_iter, extras)
     if key not in _solver_cache:
         nlp = _nlp("convex" if kind.startswith("convex") else "jerk", N, extras)
-        _solver_cache[key] = (nlp, _ipopt(kind, nlp.nlp, max_iter,
-                                          getattr(nlp, "derivatives", None)))
+        _solver_cache[key] = (nlp, _ipopt(kind, nlp.nlp, max_iter, nlp.derivatives))
     return _solver_cache[key]
 
 
@@ -253,9 +252,9 @@ def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
     to the jerk-limited one to place the nodes. Where the jerk ramp from (to) rest, of
     estimated duration ramp_start (ramp_end) [s], is shorter than RAMP_RESOLUTION uniform
     intervals, the end intervals shrink to ramp/RAMP_RESOLUTION (not below RAMP_FLOOR times
-    the uniform duration) and grow geometrically by RAMP_GROWTH to the uniform duration. The node nearest to each segment joint is moved
-    onto it, so that the jumps of the third path derivative (and of the joint jerk) fall
-    on nodes.
+    the uniform duration) and grow geometrically by RAMP_GROWTH to the uniform duration.
+    The node nearest to each segment joint is moved onto it, so that the jumps of the third
+    path derivative (and of the joint jerk) fall on nodes.
     """
     T = profile.duration
 

@@ -41,6 +41,13 @@ class Block:
         return self.var.shape[1]
 
 
+def parameters(sizes: list[int]) -> tuple[ca.MX, list[ca.MX]]:
+    """An MX parameter vector of the given block sizes, and its blocks in order."""
+    p = ca.MX.sym("p", int(sum(sizes)))
+    bounds = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    return p, [p[lo: hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
+
+
 def _scatter(index: np.ndarray, size: int) -> ca.DM:
     """The 0/1 matrix (size × len(index)) that puts entry i at position index[i]
     (and sums entries sharing a position)."""
@@ -81,23 +88,24 @@ def assemble(x: ca.MX, p: ca.MX, blocks: list[Block], n_g: int, expand: bool = F
     for blk in blocks:
         R = blk.fun.size1_out(0)
         rows = blk.fun.map(blk.n)(blk.z, *blk.params)               # (R, n)
-        flat_rows = blk.row.ravel(order="F")                           # entry r + R k
-        g = g + ca.mtimes(_scatter(flat_rows, n_g), ca.vec(rows))
+        scatter = _scatter(blk.row.ravel(order="F"), n_g)   # entry r + R k to its row of g
+        g = g + ca.mtimes(scatter, ca.vec(rows))
         z = ca.SX.sym("z", blk.fun.sparsity_in(0))
         args = [z] + [ca.SX.sym(f"q{i}", blk.fun.sparsity_in(i + 1))
                       for i in range(len(blk.params))]
         lam = ca.SX.sym("lam", R)
         sigma = ca.SX.sym("sigma")
-        lagrangian = ca.dot(lam, blk.fun(*args))
+        block_rows = blk.fun(*args)
+        lagrangian = ca.dot(lam, block_rows)
         if blk.objective is not None:
             f = f + ca.sum2(blk.objective.map(blk.n)(blk.z, *blk.params))
             lagrangian += sigma * blk.objective(*args)
-        d_jac = ca.Function(blk.fun.name() + "_jac", args, [ca.jacobian(blk.fun(*args), z)])
+        d_jac = ca.Function(blk.fun.name() + "_jac", args, [ca.jacobian(block_rows, z)])
         d_hess = ca.Function(blk.fun.name() + "_hess", args + [lam, sigma],
                              [ca.hessian(lagrangian, z)[0]])
         v, r, c, k = _triplets(d_jac.map(blk.n)(blk.z, *blk.params), blk.n)
         jac_parts.append((v, blk.row[r, k], blk.var[c, k]))
-        lam_blk = ca.reshape(ca.mtimes(_scatter(flat_rows, n_g).T, lam_g), R, blk.n)
+        lam_blk = ca.reshape(ca.mtimes(scatter.T, lam_g), R, blk.n)
         v, r, c, k = _triplets(d_hess.map(blk.n)(blk.z, *blk.params, lam_blk, lam_f),
                                blk.n)
         gr, gc = blk.var[r, k], blk.var[c, k]

@@ -316,9 +316,9 @@ class ResultStore:
         man = self.out / MANIFEST
         if man.exists():
             old = json.loads(man.read_text(encoding="utf-8"))
-            if old != json.loads(json.dumps(self.manifest)):
-                which = [k for k in self.manifest if old.get(k) != json.loads(
-                    json.dumps(self.manifest[k]))]
+            expected = json.loads(json.dumps(self.manifest))  # as it reads back from disk
+            if old != expected:
+                which = [k for k in expected if old.get(k) != expected[k]]
                 raise ConfigError(
                     f"--out {self.out}: holds the results of a different sweep ({MANIFEST}: "
                     f"{', '.join(which)} differ); choose another --out or remove the directory")

@@ -36,7 +36,7 @@ import numpy as np
 
 from .coefficients import PathDynamics
 from .mpvc import velocity_b_max
-from .structured import Block, assemble
+from .structured import Block, assemble, parameters
 
 
 @dataclass(frozen=True)
@@ -91,9 +91,7 @@ def build_nlp(N: int) -> TimeOptimalNLP:
     x = ca.MX.sym("x", 4 * N + 3)
     b, a, c, cm = x[: N + 1], x[N + 1: 2 * N + 2], x[2 * N + 2: 3 * N + 3], x[3 * N + 3:]
     sizes = [N] + [2 * (N + 1)] * 3 + [2 * N] * 4
-    p = ca.MX.sym("p", sum(sizes))
-    bounds = np.concatenate([[0], np.cumsum(sizes)])
-    part = [p[int(lo): int(hi)] for lo, hi in zip(bounds[:-1], bounds[1:])]
+    p, part = parameters(sizes)
     node = [ca.reshape(m, N + 1, 2) for m in part[1:4]]
     mid = [ca.reshape(m, N, 2) for m in part[4:8]]
     kk, kn = np.arange(N), np.arange(N + 1)
