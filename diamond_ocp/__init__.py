@@ -6,24 +6,38 @@
     result.traversal_time, result.solve_time, result.status
     columns = result.sample(rate=1000)
 
+    planner = Planner(problem)           # reusable, for one task per pick
+    result = planner.plan(pick=(-0.15, -0.72), place=(0.2, -0.72))
+
 Heavy imports (CasADi, matplotlib) happen inside the functions that need them.
 """
 
 from .config import Problem, load_config, problem_from_dict
 from .errors import ConfigError, DiamondError, InfeasibleError, PathError, SolverError
-from .result import COLUMNS, Result, Status
+from .result import COLUMNS, Result
+from .status import Status
+
+__version__ = "0.2.0"
 
 
 def solve(problem, method=None, N=None):
-    from .solvers import solve as _solve
+    from .plan import solve as _solve
 
     return _solve(problem, method=method, N=N)
 
 
-solve.__doc__ = """Plan a trajectory; see diamond_ocp.solvers.solve."""
+solve.__doc__ = """Plan a trajectory; see diamond_ocp.plan.solve."""
+
+
+def __getattr__(name):
+    if name == "Planner":
+        from .plan import Planner
+
+        return Planner
+    raise AttributeError(f"module 'diamond_ocp' has no attribute {name!r}")
+
 
 __all__ = [
-    "COLUMNS", "ConfigError", "DiamondError", "InfeasibleError", "PathError", "Problem",
-    "Result", "SolverError", "Status", "load_config", "problem_from_dict", "solve",
+    "COLUMNS", "ConfigError", "DiamondError", "InfeasibleError", "PathError", "Planner",
+    "Problem", "Result", "SolverError", "Status", "load_config", "problem_from_dict", "solve",
 ]
-__version__ = "0.1.0"

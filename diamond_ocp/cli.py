@@ -1,12 +1,13 @@
-"""Command line of SPEC §6.
+"""The command line (docs/reference.md, "Command line").
 
     python -m diamond_ocp solve CONFIG [--method convex|jerk|phase_plane] [--N INT] [--out DIR]
     python -m diamond_ocp bench CONFIG [--out DIR] [--quick]
     python -m diamond_ocp sweep CONFIG SWEEP.yaml [--out DIR] [--workers N] [--scheduler ADDR]
 
 Exit status: 0 success; 1 infeasible task or solver failure; 2 bad input (config or
-arguments); sweep: 0 when it ran to the end (failed tasks are rows with their status), 130
-when interrupted (rerun to resume). Expected failures print one line on stderr, never a traceback.
+arguments); 130 when interrupted (Ctrl-C); sweep: 0 when it ran to the end (failed tasks are
+rows with their status), 130 when interrupted (rerun to resume). Expected failures print one
+line on stderr, never a traceback.
 """
 
 from __future__ import annotations
@@ -44,17 +45,17 @@ def build_parser() -> argparse.ArgumentParser:
                      description="Time-optimal pick-and-place trajectories for the Diamond robot.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("solve", help="plan the trajectory of a config and write the outputs")
-    p.add_argument("config", help="YAML config (SPEC §5)")
+    p.add_argument("config", help="YAML config (see docs/reference.md)")
     p.add_argument("--method", choices=METHODS, help="planner (default: the config's)")
     p.add_argument("--N", type=_grid_intervals, help="grid intervals (default: the config's)")
     p.add_argument("--out", help="output directory (default: out/<config stem>/)")
     b = sub.add_parser("bench", help="compare planners and peers: time, accuracy, speed")
-    b.add_argument("config", help="YAML config (SPEC §5)")
+    b.add_argument("config", help="YAML config (see docs/reference.md)")
     b.add_argument("--out", help="output directory (default: out/<config stem>/bench/)")
     b.add_argument("--quick", action="store_true", help="reduced sweep (for tests)")
     w = sub.add_parser("sweep", help="solve a grid of tasks, results appended to a CSV "
                        "(resumable)")
-    w.add_argument("config", help="base YAML config (SPEC §5)")
+    w.add_argument("config", help="base YAML config (see docs/reference.md)")
     w.add_argument("sweep", help="YAML sweep: the keys to vary and their values")
     w.add_argument("--out", help="output directory (default: out/<config stem>/<sweep stem>/)")
     w.add_argument("--workers", type=_workers, help="local worker processes (default: all "
@@ -74,47 +75,48 @@ def _workers(text: str) -> int:
     return value
 
 
+_SYMBOL = {"torque": "|tau|", "joint_speed": "|qd|", "jerk": "|sddd|",
+           "joint_jerk": "|qddd|", "torque_rate": "|dtau/dt|", "speed": "|v|",
+           "acceleration": "|a|"}
+
+
 def _summary_lines(result) -> list[str]:
     s = result.summary()
-
-    def ratio(x):
-        return "n/a" if x is None else f"{x:.4f}"
-
-    jerk_note = "" if result.enforces_jerk else f" (not enforced by {s['method']})"
-
-    return [
+    lines = [
         f"method            {s['method']}",
         f"N                 {s['N']}",
         f"traversal time    {s['traversal_time']:.6f} s",
-        f"solve time        {s['solve_time']:.3f} s",
+        f"solve time        {s['solve_time']:.3f} s" + (
+            f" ({s['nlp_solver']})" if s.get("nlp_solver") else ""),
         f"status            {s['status']}",
-        f"peak |tau|/tau_max    {ratio(s['peak_torque_ratio'])}",
-        f"peak |qd|/qd_max      {ratio(s['peak_velocity_ratio'])}",
-        f"peak |sddd|/jerk_max  {ratio(s['peak_jerk_ratio'])}{jerk_note}",
-    ] + _active_line(s)
-
-
-def _active_line(s) -> list[str]:
-    frac = s.get("active_constraints", {}).get("fraction_of_samples", {})
+    ]
+    for lim in result.limits:  # every peak that has a limit
+        ratio = s[f"peak_{lim.summary}_ratio"]
+        text = "n/a" if ratio is None else f"{ratio:.4f}"
+        note = "" if lim.name in result.enforced else f" (not enforced by {s['method']})"
+        name = f"peak {_SYMBOL.get(lim.name, lim.name)}/{lim.key}"
+        lines.append(f"{name:<22}{text}{note}")
+    frac = s.get("active_constraints", {}).get("fraction_of_time", {})
     used = [f"{k} {100 * v:.1f} %" for k, v in frac.items() if v > 0]
-    return [f"active limits     {', '.join(used) if used else 'none'} (share of samples)"]
+    lines.append(f"active limits     {', '.join(used) if used else 'none'} (share of time)")
+    return lines
 
 
 def cmd_solve(args) -> int:
     from .config import load_config
-    from .io import discard_outputs, write_outputs
-    from .solvers import solve
+    from .io import check_output_dir, discard_outputs, write_outputs
+    from .plan import solve
+    from .plots import PLOT_FILES
 
     problem = load_config(args.config)
-    out = Path(args.out) if args.out else Path("out") / Path(args.config).stem
+    out = check_output_dir(args.out or Path("out") / Path(args.config).stem)
     try:
         result = solve(problem, method=args.method, N=args.N)
-    except DiamondError:
-        discard_outputs(out)
+    except BaseException:
+        discard_outputs(out, PLOT_FILES)
         raise
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only, no display
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
     written = write_outputs(result, out)
     print("\n".join(_summary_lines(result)))
     print(f"wrote {len(written)} files to {out}/")
@@ -122,11 +124,12 @@ def cmd_solve(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import markdown, run
     from .config import load_config
+    from .io import check_output_dir
+    from .studies.bench import markdown, run
 
     problem = load_config(args.config)
-    out = Path(args.out) if args.out else Path("out") / Path(args.config).stem / "bench"
+    out = check_output_dir(args.out or Path("out") / Path(args.config).stem / "bench")
     report = run(problem, out, quick=args.quick)
     print(markdown(report))
     print(f"wrote bench.json, bench.md, bench_accuracy.png to {out}/")
@@ -135,15 +138,16 @@ def cmd_bench(args) -> int:
 
 def cmd_sweep(args) -> int:
     from .config import load_config
-    from .sweep import load_sweep, run_sweep
+    from .io import check_output_dir
+    from .studies.sweep import load_sweep, run_sweep
 
     if args.workers is not None and args.scheduler is not None:
         raise ConfigError("--workers and --scheduler: give one (the Dask cluster has its own "
                           "workers)")
     problem = load_config(args.config)
     sweep = load_sweep(args.sweep)
-    out = (Path(args.out) if args.out else
-           Path("out") / Path(args.config).stem / Path(args.sweep).stem)
+    out = check_output_dir(args.out or
+                           Path("out") / Path(args.config).stem / Path(args.sweep).stem)
     run = run_sweep(problem, sweep, out, workers=args.workers, scheduler=args.scheduler)
     counts: dict = {}
     for r in run.rows:
@@ -163,9 +167,6 @@ def cmd_sweep(args) -> int:
         print(f"fastest           {best['traversal_time']:.6f} s at {where(best)}")
         print(f"slowest           {worst['traversal_time']:.6f} s at {where(worst)}")
     if run.rows:
-        import matplotlib
-
-        matplotlib.use("Agg")
         from .plots import plot_sweep, save_figure
 
         save_figure(plot_sweep(run.rows, sweep.keys, sweep.values), out / "sweep.png")
@@ -192,4 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     except DiamondError as exc:
         print(f"{_PREFIX.get(type(exc), 'error')}: {exc}", file=sys.stderr)
         return exc.exit_status
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     return 2

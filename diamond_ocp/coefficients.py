@@ -1,21 +1,24 @@
 """Path coefficients: the model evaluated along the path (paper eqs. 2–4), and the grid.
 
-Like toppra's constraints, this stage turns (robot, path, grid) into plain arrays and knows
-nothing about solvers: the convex transcription, the jerk transcription, the maximum path
-velocity curve and the phase-plane baseline all read the same arrays.
+Like toppra's constraints, this stage turns (robot, path, points) into plain arrays and knows
+nothing about solvers: the limits (limits.py) build their rows from these arrays, and the
+transcriptions, the maximum path velocity curve and the phase-plane baseline read them.
+
+The path is evaluated in numpy (piecewise polynomials) and the robot model by the CasADi
+functions of model.generic_model(), which take the robot's parameters as an input: nothing
+is built per robot or per path, so a new task costs only the evaluation.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
-import casadi as ca
 import numpy as np
 
 from .config import Problem
 from .errors import PathError
-from .model import DiamondModel
+from .evaluate import model_functions
+from .model import DiamondModel, robot_vector
 from .path import Path, build_path
 
 # Share of the grid intervals each corner gets, whatever its size: the coefficients vary on
@@ -27,27 +30,46 @@ SERIAL_MARGIN = 0.05 ** 2   # sin²α: arm and distal rod closer than ~3° to al
 PARALLEL_MARGIN = 0.05      # distal rods closer than ~3° to parallel
 WORKSPACE_CHECK_STEP = 2e-4  # m, spacing of the workspace check along s
 
+BASE_FIELDS = ("f", "f_s", "f_ss", "q", "q_s", "q_ss", "a2", "a1", "a0")
+THIRD_FIELDS = ("f_sss", "f_ssss", "q_sss", "a2_s", "a1_s", "a0_s")
+# d/ds of each field, where it is a field too
+_DERIVATIVE = {"f": "f_s", "f_s": "f_ss", "f_ss": "f_sss", "f_sss": "f_ssss", "q": "q_s",
+               "q_s": "q_ss", "q_ss": "q_sss", "a2": "a2_s", "a1": "a1_s", "a0": "a0_s"}
 
-@dataclass(frozen=True)
+
 class Coefficients:
-    """Model terms at path parameters ``s`` (shape (n,)); every other array is (n, 2).
+    """Model terms at the path parameters ``s`` (n,); every other array is (n, 2).
 
-    f, f_s, f_ss: platform position [m] and its s-derivatives [-, 1/m].
-    q, q_s, q_ss: joint angles [rad] and s-derivatives [rad/m, rad/m^2].
-    a2, a1, a0: torque coefficients of τ = a2 s̈ + a1 ṡ² + a0 (eq. 4) [N s^2, N, N m]
-    (a2 in N m/(m/s^2), a1 in N m/(m/s)^2, a0 in N m).
+    f, f_s, f_ss, f_sss, f_ssss: platform position [m] and its s-derivatives.
+    q, q_s, q_ss, q_sss: joint angles [rad] and s-derivatives [rad/m^k].
+    a2, a1, a0: torque coefficients of τ = a2 s̈ + a1 ṡ² + a0 (eq. 4) [N m s²/m, N m s²/m²,
+    N m]; a2_s, a1_s, a0_s their s-derivatives.
+    The third-order fields (THIRD_FIELDS) are computed on first use when a loader is given.
     """
 
-    s: np.ndarray
-    f: np.ndarray
-    f_s: np.ndarray
-    f_ss: np.ndarray
-    q: np.ndarray
-    q_s: np.ndarray
-    q_ss: np.ndarray
-    a2: np.ndarray
-    a1: np.ndarray
-    a0: np.ndarray
+    def __init__(self, s, loader=None, **fields):
+        self.s = np.asarray(s, dtype=float)
+        self._loader = loader
+        self.__dict__.update(fields)
+
+    def __getattr__(self, name):
+        loader = self.__dict__.get("_loader")
+        if name in THIRD_FIELDS and loader is not None:
+            self.__dict__.update(loader())
+            self.__dict__["_loader"] = None
+            return self.__dict__[name]
+        raise AttributeError(f"Coefficients has no field {name!r} here")
+
+    def derivative(self) -> "Coefficients":
+        """The s-derivatives of the fields, as Coefficients (f is f_s, q_s is q_ss, …); a
+        field whose derivative is not known is absent."""
+        out = {}
+        for field, d in _DERIVATIVE.items():
+            try:
+                out[field] = getattr(self, d)
+            except AttributeError:
+                continue
+        return Coefficients(self.s, **out)
 
     def torque(self, sdd, sd2) -> np.ndarray:
         """τ = a2 s̈ + a1 ṡ² + a0 [N m], shape (n, 2); sdd, sd2 broadcast against (n,)."""
@@ -56,75 +78,92 @@ class Coefficients:
         return self.a2 * sdd + self.a1 * sd2 + self.a0
 
 
-@lru_cache(maxsize=16)
-def _model_along_path(robot, path_spec):
-    """The model, the path and the CasADi Functions of them for one (robot, path): built
-    once per process for repeated solves of the same task (a model and path are immutable;
-    building them is ~15 ms of a 90 ms convex solve)."""
-    model = DiamondModel(robot)
-    path = build_path(path_spec)
-    s = ca.SX.sym("s")
-    f, f_s, f_ss, _ = path.casadi_function()(s)
-    q, q_s, q_ss, a2, a1, a0, _ = model.path_terms(f, f_s, f_ss)
-    # CasADi Function s -> (f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0), each (2, 1);
-    # usable symbolically (e.g. in a time-domain transcription)
-    terms = ca.Function("terms", [s], [f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0])
-    torque_terms_s = ca.Function(
-        "torque_terms_s", [s], [ca.jacobian(x, s) for x in (a2, a1, a0)])
-    q_sss = ca.Function("q_sss", [s], [ca.jacobian(q_ss, s)])
-    cond = ca.Function("cond", [s], [model.conditioning(f)])
-    return model, path, terms, torque_terms_s, q_sss, cond
-
-
-def _evaluate(terms: ca.Function, s) -> Coefficients:
+def evaluate(path: Path, robot: np.ndarray, s, side: str = "right") -> Coefficients:
+    """The model along ``path`` at the path parameters s [m] for the robot parameters
+    ``robot`` (model.ROBOT_PARAMETERS); at a segment joint the terms of the segment after
+    it, or before it with side="left" (f''' jumps at the joints)."""
     s = np.atleast_1d(np.asarray(s, dtype=float))
-    outs = terms(s.reshape(1, -1))
-    return Coefficients(s, *[np.asarray(o).T for o in outs])  # each (n, 2)
+    F = path.derivatives(s, 5, side)  # (n, 5, 2): f … f_ssss
+    model = model_functions()
+    flat = np.ascontiguousarray(F[:, :4].reshape(len(s), 8))
+    q, q_s, q_ss, a2, a1, a0 = model.path_terms(flat, robot)
+
+    def third():
+        q_sss, a2_s, a1_s, a0_s = model.path_terms_3(flat, robot)
+        return {"f_sss": F[:, 3], "f_ssss": F[:, 4], "q_sss": q_sss, "a2_s": a2_s,
+                "a1_s": a1_s, "a0_s": a0_s}
+
+    return Coefficients(s, loader=third, f=F[:, 0], f_s=F[:, 1], f_ss=F[:, 2], q=q,
+                        q_s=q_s, q_ss=q_ss, a2=a2, a1=a1, a0=a0)
 
 
-@lru_cache(maxsize=16)
-def _fine(robot, path_spec) -> Coefficients:
-    _, path, terms, *_ = _model_along_path(robot, path_spec)
+def _check_grid(path: Path) -> np.ndarray:
     n = max(int(np.ceil(path.length / WORKSPACE_CHECK_STEP)), 200)
-    c = _evaluate(terms, np.unique(np.concatenate([np.linspace(0, path.length, n + 1),
-                                                   path.joints])))
-    for array in vars(c).values():  # shared by every PathDynamics of this task
-        array.flags.writeable = False
+    return np.unique(np.concatenate([np.linspace(0, path.length, n + 1), path.joints]))
+
+
+@lru_cache(maxsize=64)
+def _fine(robot, path_spec) -> Coefficients:
+    path = build_path(path_spec)
+    c = evaluate(path, robot_vector(robot), _check_grid(path))
+    for name in BASE_FIELDS:  # shared by every PathDynamics of this task
+        getattr(c, name).flags.writeable = False
     return c
 
 
 class PathDynamics:
-    """The robot model along one path: r = f(s) composed with the CasADi model."""
+    """The robot model along one path: r = f(s) composed with the model."""
 
     def __init__(self, problem: Problem):
         self.problem = problem
-        (self.model, self.path, self.terms, self._torque_terms_s, self._q_sss,
-         self._cond) = _model_along_path(problem.robot, problem.path)
+        self.path = build_path(problem.path)
+        self.robot = robot_vector(problem.robot)
         self.check_workspace()
 
     @property
     def length(self) -> float:
         return self.path.length
 
-    def at(self, s) -> Coefficients:
-        """Evaluate every term at the path parameters s (m), shape (n,)."""
-        return _evaluate(self.terms, s)
+    @cached_property
+    def model(self) -> DiamondModel:
+        """The model's CasADi Functions bound to this robot (plots, tests)."""
+        return DiamondModel(self.problem.robot)
+
+    def at(self, s, side: str = "right", third: bool = False) -> Coefficients:
+        """Every term at the path parameters s [m], (n,); third: compute the third-order
+        fields now (else on first use)."""
+        c = evaluate(self.path, self.robot, s, side)
+        if third:
+            c.q_sss  # noqa: B018  (loads the third-order fields)
+        return c
 
     def torque_terms_s(self, s):
-        """d/ds of a2, a1, a0 at s (m): three arrays (n, 2), by CasADi AD (through f_sss)."""
-        s = np.atleast_1d(np.asarray(s, dtype=float))
-        return tuple(np.asarray(o).T for o in self._torque_terms_s(s.reshape(1, -1)))
+        """d/ds of a2, a1, a0 at s [m]: three arrays (n, 2)."""
+        c = self.at(s)
+        return c.a2_s, c.a1_s, c.a0_s
 
     def q_sss(self, s) -> np.ndarray:
-        """Third s-derivative of q at s (m), (n, 2) [rad/m^3], by CasADi AD."""
-        s = np.atleast_1d(np.asarray(s, dtype=float))
-        return np.asarray(self._q_sss(s.reshape(1, -1))).T
+        """Third s-derivative of q at s [m], (n, 2) [rad/m^3]."""
+        return self.at(s).q_sss
 
     @property
     def fine(self) -> Coefficients:
-        """Terms on the dense workspace-check grid (used for checks and the MPVC plot);
-        computed once per (robot, path), read-only."""
+        """Terms on the dense workspace-check grid (checks, the MPVC plot); computed once per
+        (robot, path), read-only."""
         return _fine(self.problem.robot, self.problem.path)
+
+    @cached_property
+    def terms(self):
+        """CasADi Function s -> (f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0), each (2, 1), with
+        the path symbolic too (for an independent time-domain transcription in the tests)."""
+        import casadi as ca
+
+        from .model import generic_model
+
+        s = ca.SX.sym("s")
+        f, f_s, f_ss, f_sss = self.path.casadi_function()(s)
+        out = generic_model().path_terms(ca.vertcat(f, f_s, f_ss, f_sss), ca.DM(self.robot))
+        return ca.Function("terms", [s], [f, f_s, f_ss, *out[:3], *out[3:]])
 
     def check_workspace(self) -> None:
         """Raise PathError where the path leaves the workspace or nears a singularity."""
@@ -135,8 +174,8 @@ class PathDynamics:
             k = int(np.argmax(r[:, 1] >= 0))
             raise PathError(
                 f"path point r = ({r[k, 0]:.4f}, {r[k, 1]:.4f}) m at s = {s[k]:.4f} m is not "
-                "below the base (y < 0 required, SPEC §1)")
-        m = np.asarray(self._cond(s.reshape(1, -1)))  # (3, n+1)
+                "below the base (y < 0 required)")
+        m = model_functions().conditioning(np.ascontiguousarray(r), self.robot).T  # (3, n+1)
         for i in range(2):
             if np.any(m[i] < 0):
                 k = int(np.argmax(m[i] < 0))

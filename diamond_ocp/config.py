@@ -1,15 +1,17 @@
-"""Config: YAML → validated, frozen dataclasses (SPEC §5).
+"""Config: YAML → validated, frozen dataclasses (docs/reference.md, "Config").
 
 One validation pass checks every key before anything is built: unknown keys, missing keys,
-types, signs and the geometric rules of the path (SPEC §3). Every error names the key path,
-the value and the rule, e.g. ``path.corner = 0.03: must not exceed path.lift (0.025 m)``.
+types, signs and the geometric rules of the path. Every error names the key path, the value
+and the rule, e.g. ``path.corner = 0.03: must not exceed path.lift (0.025 m)``. The schema
+below holds each key's rule and unit (``unit(key)``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
@@ -17,11 +19,12 @@ from .errors import ConfigError
 
 Method = Literal["convex", "jerk", "phase_plane"]
 METHODS: tuple[str, ...] = ("convex", "jerk", "phase_plane")
+NLP_SOLVERS: tuple[str, ...] = ("fast", "ipopt")
 
 
 @dataclass(frozen=True)
 class Robot:
-    """Geometry [m] and lumped mass model [kg, kg m^2] of SPEC §2."""
+    """Geometry [m] and lumped mass model [kg, kg m^2] (docs/reference.md, "Model")."""
 
     l1: float
     l2: float
@@ -45,8 +48,10 @@ class Robot:
 class Limits:
     """|tau_i| <= tau_max [N m], |qd_i| <= qd_max [rad/s], |sddd| <= jerk_max [m/s^3].
 
-    Beyond the paper, enforced by method "jerk" only: |qddd_i| <= joint_jerk_max [rad/s^3],
-    |d tau_i/dt| <= tau_rate_max [N m/s].
+    Beyond the paper: ||platform velocity|| <= speed_max [m/s], ||platform acceleration||
+    <= accel_max [m/s^2] (every method); |qddd_i| <= joint_jerk_max [rad/s^3] and
+    |d tau_i/dt| <= tau_rate_max [N m/s] (method "jerk" only). limits.py holds each as
+    an object.
     """
 
     tau_max: float
@@ -54,11 +59,13 @@ class Limits:
     jerk_max: float | None = None
     joint_jerk_max: float | None = None
     tau_rate_max: float | None = None
+    speed_max: float | None = None
+    accel_max: float | None = None
 
 
 @dataclass(frozen=True)
 class PathSpec:
-    """Pick-and-place path of SPEC §3: points [m], lift [m], corner size [m]."""
+    """Pick-and-place path: points [m], lift [m], corner size [m]."""
 
     pick: tuple[float, float]
     place: tuple[float, float]
@@ -73,9 +80,15 @@ class PathSpec:
 
 @dataclass(frozen=True)
 class SolverOptions:
+    """method; N grid intervals; max_iter of the NLP solver; nlp_solver "fast" or "ipopt".
+    ``method_given``: False where the method is the default derived from the limits (a
+    changed config derives it again)."""
+
     method: Method
     N: int = 200
     max_iter: int = 3000
+    nlp_solver: str = "fast"
+    method_given: bool = field(default=True, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -105,14 +118,20 @@ class Problem:
                 "lift": self.path.lift,
                 "corner": self.path.corner,
             },
-            "solver": dataclasses.asdict(self.solver),
+            "solver": {k: v for k, v in dataclasses.asdict(self.solver).items()
+                       if k != "method_given"},
             "output": dataclasses.asdict(self.output),
         }
         return d
 
     def replace(self, **sections: Mapping[str, Any]) -> "Problem":
-        """A new validated problem with some keys changed, e.g. ``replace(limits={"qd_max": 8})``."""
+        """A new validated problem with some keys changed, e.g. ``replace(limits={"qd_max": 8})``.
+
+        A method that was the default (not in the config) is derived again from the new
+        limits."""
         d = self.to_dict()
+        if not self.solver.method_given:
+            del d["solver"]["method"]
         for name, changes in sections.items():
             if name not in d:
                 raise ConfigError(f"{name}: unknown section (allowed: {', '.join(d)})")
@@ -124,28 +143,43 @@ class Problem:
 
 _REQUIRED, _OPTIONAL = True, False
 
-_ROBOT_KEYS = {
-    # key: (required, rule) with rule one of "positive", "nonnegative"
-    "l1": (_REQUIRED, "positive"),
-    "l2": (_REQUIRED, "positive"),
-    "e_base": (_REQUIRED, "positive"),
-    "e_platform": (_REQUIRED, "nonnegative"),
-    "I_arm": (_REQUIRED, "positive"),
-    "m_arm": (_REQUIRED, "nonnegative"),
-    "l_c": (_REQUIRED, "nonnegative"),
-    "m_dist": (_REQUIRED, "nonnegative"),
-    "m_platform": (_REQUIRED, "nonnegative"),
-    "m_payload": (_REQUIRED, "nonnegative"),
-    "g": (_OPTIONAL, "nonnegative"),
+ROBOT_KEYS = {
+    # key: (required, rule, unit) with rule one of "positive", "nonnegative"
+    "l1": (_REQUIRED, "positive", "m"),
+    "l2": (_REQUIRED, "positive", "m"),
+    "e_base": (_REQUIRED, "positive", "m"),
+    "e_platform": (_REQUIRED, "nonnegative", "m"),
+    "I_arm": (_REQUIRED, "positive", "kg m²"),
+    "m_arm": (_REQUIRED, "nonnegative", "kg"),
+    "l_c": (_REQUIRED, "nonnegative", "m"),
+    "m_dist": (_REQUIRED, "nonnegative", "kg"),
+    "m_platform": (_REQUIRED, "nonnegative", "kg"),
+    "m_payload": (_REQUIRED, "nonnegative", "kg"),
+    "g": (_OPTIONAL, "nonnegative", "m/s²"),
 }
-_LIMIT_KEYS = {
-    "tau_max": (_REQUIRED, "positive"),
-    "qd_max": (_OPTIONAL, "positive"),
-    "jerk_max": (_OPTIONAL, "positive"),
-    "joint_jerk_max": (_OPTIONAL, "positive"),
-    "tau_rate_max": (_OPTIONAL, "positive"),
+LIMIT_KEYS = {
+    "tau_max": (_REQUIRED, "positive", "N m"),
+    "qd_max": (_OPTIONAL, "positive", "rad/s"),
+    "jerk_max": (_OPTIONAL, "positive", "m/s³"),
+    "joint_jerk_max": (_OPTIONAL, "positive", "rad/s³"),
+    "tau_rate_max": (_OPTIONAL, "positive", "N m/s"),
+    "speed_max": (_OPTIONAL, "positive", "m/s"),
+    "accel_max": (_OPTIONAL, "positive", "m/s²"),
 }
 _SECTIONS = ("robot", "limits", "path", "solver", "output")
+# units of the other numbers, for sweeps and plots
+_UNITS = {"path.pick": "m", "path.place": "m", "path.lift": "m", "path.corner": "m",
+          "solver.N": "-", "solver.max_iter": "-", "output.sample_rate": "Hz"}
+
+
+def unit(key: str) -> str:
+    """The unit of a config key ("robot.l1" -> "m"; a point coordinate "path.place[0]" too)."""
+    key = re.sub(r"\[\d\]$", "", key)
+    section, _, name = key.partition(".")
+    schema = {"robot": ROBOT_KEYS, "limits": LIMIT_KEYS}.get(section, {})
+    if name in schema:
+        return schema[name][2]
+    return _UNITS.get(key, "-")
 
 
 def _number(value: Any, key: str, rule: str) -> float:
@@ -179,9 +213,9 @@ def _check_keys(section: Mapping[str, Any], name: str, allowed, required=()) -> 
 
 
 def _numbers(section: Mapping[str, Any], name: str, schema) -> dict[str, float | None]:
-    _check_keys(section, name, schema, [k for k, (req, _) in schema.items() if req])
+    _check_keys(section, name, schema, [k for k, (req, _, _) in schema.items() if req])
     out: dict[str, float | None] = {}
-    for k, (req, rule) in schema.items():
+    for k, (req, rule, _) in schema.items():
         if k in section and not (not req and section[k] is None):
             out[k] = _number(section[k], f"{name}.{k}", rule)
     return out
@@ -210,7 +244,7 @@ def _path(section: Mapping[str, Any]) -> PathSpec:
     corner = _number(section["corner"], "path.corner", "positive")
     if pick == place:
         raise ConfigError(f"path.place = {list(place)}: must differ from path.pick")
-    # Straight lengths of SPEC §3 must be >= 0.
+    # Every straight length of the path must be >= 0.
     if lift < corner:
         raise ConfigError(
             f"path.corner = {corner:g}: must not exceed path.lift ({lift:g} m), "
@@ -232,26 +266,32 @@ def problem_from_dict(data: Any, source: str | None = None) -> Problem:
     """Validate a config given as nested mappings (as parsed from YAML) into a Problem."""
     data = _mapping(data, "config")
     _check_keys(data, "config", _SECTIONS, ("robot", "limits", "path"))
-    rb = _numbers(_mapping(data["robot"], "robot"), "robot", _ROBOT_KEYS)
+    rb = _numbers(_mapping(data["robot"], "robot"), "robot", ROBOT_KEYS)
     robot = Robot(**{k: v for k, v in rb.items() if v is not None})
     if not robot.e_platform < robot.e_base:
         raise ConfigError(
             f"robot.e_platform = {robot.e_platform:g}: must be smaller than robot.e_base "
             f"({robot.e_base:g} m), the five-bar half-span e_base - e_platform must be positive")
-    limits = Limits(**_numbers(_mapping(data["limits"], "limits"), "limits", _LIMIT_KEYS))
+    limits = Limits(**_numbers(_mapping(data["limits"], "limits"), "limits", LIMIT_KEYS))
     path = _path(_mapping(data["path"], "path"))
 
     sv = _mapping(data.get("solver") or {}, "solver")
-    _check_keys(sv, "solver", ("method", "N", "max_iter"))
+    _check_keys(sv, "solver", ("method", "N", "max_iter", "nlp_solver"))
     default_method = "jerk" if limits.jerk_max is not None else "convex"
-    method = sv.get("method") or default_method
-    method = check_method(method, "solver.method")
+    given = sv.get("method") is not None
+    method = check_method(sv["method"] if given else default_method, "solver.method")
     if method == "jerk" and limits.jerk_max is None:
         raise ConfigError("solver.method = 'jerk': needs limits.jerk_max")
+    nlp_solver = sv.get("nlp_solver", "fast")
+    if nlp_solver not in NLP_SOLVERS:
+        raise ConfigError(f"solver.nlp_solver = {nlp_solver!r}: unknown NLP solver (allowed: "
+                          f"{', '.join(NLP_SOLVERS)})")
     solver = SolverOptions(
         method=method,
         N=check_N(sv.get("N", 200), "solver.N"),
         max_iter=_integer(sv.get("max_iter", 3000), "solver.max_iter", 1),
+        nlp_solver=nlp_solver,
+        method_given=given,
     )
     ov = _mapping(data.get("output") or {}, "output")
     _check_keys(ov, "output", ("sample_rate",))
@@ -279,17 +319,21 @@ def check_N(N: Any, key: str = "N") -> int:
     return N
 
 
-def load_config(path: str | Path) -> Problem:
-    """Read and validate a YAML config file (SPEC §5). Raises ConfigError on bad input."""
+def read_yaml(path: str | Path, what: str = "config file"):
+    """The parsed content of a YAML file; ConfigError (naming the file) if it is missing,
+    unreadable, not UTF-8 text, does not parse or is empty."""
     import yaml
 
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(f"{p}: config file not found") from None
+        raise ConfigError(f"{p}: {what} not found") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not a text (UTF-8) {what}: byte {exc.start} cannot be "
+                          "decoded") from None
     except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the config file ({exc.strerror})") from None
+        raise ConfigError(f"{p}: cannot read the {what} ({exc.strerror})") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -298,5 +342,10 @@ def load_config(path: str | Path) -> Problem:
         problem = getattr(exc, "problem", None) or "invalid YAML"
         raise ConfigError(f"{p}: YAML does not parse{where}: {problem}") from None
     if data is None:
-        raise ConfigError(f"{p}: the config file is empty")
-    return problem_from_dict(data, source=str(p))
+        raise ConfigError(f"{p}: the {what} is empty")
+    return data
+
+
+def load_config(path: str | Path) -> Problem:
+    """Read and validate a YAML config file. Raises ConfigError on bad input."""
+    return problem_from_dict(read_yaml(path), source=str(path))

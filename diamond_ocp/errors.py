@@ -19,7 +19,7 @@ class DiamondError(Exception):
 
 
 class ConfigError(DiamondError, ValueError):
-    """A config value, or a command-line argument, breaks a rule of SPEC §5."""
+    """A config value, or a command-line argument, breaks a rule (docs/reference.md)."""
 
     exit_status = 2
 

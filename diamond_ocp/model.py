@@ -1,4 +1,4 @@
-"""The Diamond robot, symbolic in CasADi (SPEC §1–2, paper eqs. 1–4).
+"""The Diamond robot, symbolic in CasADi (docs/reference.md, "Model"; paper eqs. 1–4).
 
 Kinematics. With the parallelograms the platform translates, so position kinematics are
 those of a five-bar with half-span e = e_base − e_platform: for chain i (σ₁ = +1, σ₂ = −1)
@@ -12,7 +12,7 @@ so d_i·u(θ_i) = k_i = (|d_i|² + l1² − l2²)/(2 l1) and
 passes θ = −π (pointing left) without a jump of 2π. The sign σ_i α_i is the "elbows out"
 working mode: z of (C_i − A_i) × (B_i − A_i) has the sign of σ_i.
 
-Dynamics (lumped masses, SPEC §2), by virtual work. The arms rotate about fixed axes with
+Dynamics (lumped masses), by virtual work. The arms rotate about fixed axes with
 inertia I_a = I_arm + m_dist/2·l1² (the half distal mass at the elbow) and gravity moment
 G_i = (m_arm l_c + m_dist/2·l1)·g·cos θ_i; the platform carries the point mass
 M = m_platform + m_payload + m_dist (the half distal masses of both chains). Virtual work
@@ -26,11 +26,16 @@ arm's own inertia is part of I_arm. Along r = f(s) (eq. 3–4):
 
     τ = a₂ s̈ + a₁ ṡ² + a₀,   a₂ = D f',  a₁ = D f'' + H(r, f') f',  a₀ = g(r)
     q' = J f',   q'' = J f'' + J̇(r, f') f'
+
+Every function here is built once per process with the robot's parameters as an input
+(``ROBOT_PARAMETERS``), so one function — and one compiled library of it — serves every
+robot; ``DiamondModel`` binds them to one robot for the numeric conveniences.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -38,18 +43,25 @@ import numpy as np
 from .config import Robot
 
 SIGMA = (1.0, -1.0)  # chain 1 is the right chain
+ROBOT_PARAMETERS = ("l1", "l2", "e_base", "e_platform", "I_arm", "m_arm", "l_c", "m_dist",
+                    "m_platform", "m_payload", "g")
+
+
+def robot_vector(robot: Robot) -> np.ndarray:
+    """The robot's parameters in the order of ROBOT_PARAMETERS, (11,) SI units."""
+    return np.array([float(getattr(robot, k)) for k in ROBOT_PARAMETERS])
 
 
 @dataclass(frozen=True)
 class MassModel:
-    """The lumped quantities the dynamics use (SI units)."""
+    """The lumped quantities the dynamics use (SI units); fields numbers or CasADi SX."""
 
-    I_a: float       # kg m^2, arm inertia about its axis incl. the elbow's half distal mass
-    gravity_moment: float  # kg m, m_arm l_c + m_dist/2 l1 (times g cos θ gives N m)
-    M: float         # kg, mass moving with the platform
+    I_a: object            # kg m^2, arm inertia about its axis incl. the elbow's half distal mass
+    gravity_moment: object  # kg m, m_arm l_c + m_dist/2 l1 (times g cos θ gives N m)
+    M: object              # kg, mass moving with the platform
 
     @classmethod
-    def of(cls, robot: Robot) -> "MassModel":
+    def of(cls, robot) -> "MassModel":
         return cls(
             I_a=robot.I_arm + 0.5 * robot.m_dist * robot.l1**2,
             gravity_moment=robot.m_arm * robot.l_c + 0.5 * robot.m_dist * robot.l1,
@@ -57,21 +69,31 @@ class MassModel:
         )
 
 
-def _ik_expr(robot: Robot, r):
+class _Symbols:
+    """The robot parameters as CasADi symbols with the Robot field names."""
+
+    def __init__(self):
+        self.vector = ca.SX.sym("robot", len(ROBOT_PARAMETERS))
+        for i, k in enumerate(ROBOT_PARAMETERS):
+            setattr(self, k, self.vector[i])
+        self.e = self.e_base - self.e_platform
+
+
+def _ik_expr(rb, r):
     """Joint angles q (2,) of platform position r (2,) as CasADi expressions."""
     qs = []
     for sigma in SIGMA:
-        dx = r[0] - sigma * robot.e
+        dx = r[0] - sigma * rb.e
         dy = r[1]
         dist2 = dx * dx + dy * dy
-        k = (dist2 + robot.l1**2 - robot.l2**2) / (2 * robot.l1)
+        k = (dist2 + rb.l1**2 - rb.l2**2) / (2 * rb.l1)
         alpha = ca.acos(k / ca.sqrt(dist2))
         psi = ca.atan2(dx, -dy)
         qs.append(psi - np.pi / 2 + sigma * alpha)
     return ca.vertcat(*qs)
 
 
-def _conditioning_expr(robot: Robot, r):
+def _conditioning_expr(rb, r):
     """Distances from the singularities (0 = singular).
 
     Rows 0–1: sin²α_i of chain 1 and 2, the squared sine of the angle between the arm and the
@@ -83,66 +105,103 @@ def _conditioning_expr(robot: Robot, r):
     rods = []
     out = []
     for sigma in SIGMA:
-        dx = r[0] - sigma * robot.e
+        dx = r[0] - sigma * rb.e
         dy = r[1]
         dist2 = dx * dx + dy * dy
-        k = (dist2 + robot.l1**2 - robot.l2**2) / (2 * robot.l1)
+        k = (dist2 + rb.l1**2 - rb.l2**2) / (2 * rb.l1)
         out.append(1 - k * k / dist2)  # sin² α, negative when out of reach
-    q = _ik_expr(robot, r)
+    q = _ik_expr(rb, r)
     for i, sigma in enumerate(SIGMA):
-        elbow = ca.vertcat(sigma * robot.e + robot.l1 * ca.cos(q[i]), robot.l1 * ca.sin(q[i]))
-        rods.append((r - elbow) / robot.l2)
+        elbow = ca.vertcat(sigma * rb.e + rb.l1 * ca.cos(q[i]), rb.l1 * ca.sin(q[i]))
+        rods.append((r - elbow) / rb.l2)
     sin_rods = rods[0][0] * rods[1][1] - rods[0][1] * rods[1][0]
     return ca.vertcat(out[0], out[1], sin_rods)
 
 
+@dataclass(frozen=True)
+class GenericModel:
+    """CasADi Functions of (…, robot): the robot's 11 parameters are the last input."""
+
+    ik: ca.Function                # (r, robot) -> q
+    jacobian: ca.Function          # (r, robot) -> J = dq/dr
+    inverse_dynamics: ca.Function  # (r, v, a, robot) -> tau (eq. 1)
+    conditioning: ca.Function      # (r, robot) -> singularity measures (3)
+    path_terms: ca.Function        # (F, robot) -> q, q_s, q_ss, a2, a1, a0 (eq. 4), each 2
+    path_terms_3: ca.Function      # (F, robot) -> q_sss, a2_s, a1_s, a0_s, each 2
+
+
+@lru_cache(maxsize=1)
+def generic_model() -> GenericModel:
+    """The model's functions, built once per process for every robot.
+
+    F = (f, f_s, f_ss, f_sss) (8,): the path point and its first three s-derivatives
+    [m, -, 1/m, 1/m^2]; the third-order terms are exact s-derivatives by forward-mode AD
+    along the path (d/ds = Σ_k ∂/∂f^(k) · f^(k+1)).
+    """
+    rb = _Symbols()
+    m = MassModel.of(rb)
+    r, v, a = ca.SX.sym("r", 2), ca.SX.sym("v", 2), ca.SX.sym("a", 2)
+    q = _ik_expr(rb, r)
+    J = ca.jacobian(q, r)
+    Jv = ca.mtimes(J, v)
+    # (∂(J v)/∂r)·w = Σ_k (∂J/∂r_k) w_k v = J̇(r, w)·v; with w = v it is J̇ v.
+    Jdot_v = ca.mtimes(ca.jacobian(Jv, r), v)
+    JinvT = ca.inv(J.T)
+    G = m.gravity_moment * rb.g * ca.cos(q)
+    D = m.I_a * J + m.M * JinvT
+    grav = G + m.M * rb.g * ca.mtimes(JinvT, ca.DM([0.0, 1.0]))
+    tau = ca.mtimes(D, a) + m.I_a * Jdot_v + grav
+    th = rb.vector
+
+    # Path coefficients (eq. 4): with v = f' ṡ, a = f' s̈ + f'' ṡ².
+    F = ca.SX.sym("F", 8)
+    f, f_s, f_ss, f_sss = F[0:2], F[2:4], F[4:6], F[6:8]
+    F_s = ca.vertcat(f_s, f_ss, f_sss, ca.SX.zeros(2))  # d/ds of F (f_ssss never needed)
+    at_f = [r, v]
+    D_f, grav_f = (ca.substitute(x, ca.vertcat(*at_f), ca.vertcat(f, f_s)) for x in (D, grav))
+    Jdot_fs_fs = ca.substitute(Jdot_v, ca.vertcat(r, v), ca.vertcat(f, f_s))
+    J_f = ca.substitute(J, r, f)
+    q_f = ca.substitute(q, r, f)
+    q_s = ca.mtimes(J_f, f_s)
+    q_ss = ca.mtimes(J_f, f_ss) + Jdot_fs_fs
+    a2 = ca.mtimes(D_f, f_s)
+    a1 = ca.mtimes(D_f, f_ss) + m.I_a * Jdot_fs_fs
+    a0 = grav_f
+
+    def d_ds(x):
+        return ca.jtimes(x, F, F_s)
+
+    return GenericModel(
+        ik=ca.Function("ik", [r, th], [q], ["r", "robot"], ["q"]),
+        jacobian=ca.Function("jacobian", [r, th], [J], ["r", "robot"], ["J"]),
+        inverse_dynamics=ca.Function("inverse_dynamics", [r, v, a, th], [tau],
+                                     ["r", "v", "a", "robot"], ["tau"]),
+        conditioning=ca.Function("conditioning", [r, th], [_conditioning_expr(rb, r)],
+                                 ["r", "robot"], ["measures"]),
+        path_terms=ca.Function("path_terms", [F, th], [q_f, q_s, q_ss, a2, a1, a0],
+                               ["F", "robot"], ["q", "q_s", "q_ss", "a2", "a1", "a0"]),
+        path_terms_3=ca.Function("path_terms_3", [F, th],
+                                 [d_ds(q_ss), d_ds(a2), d_ds(a1), d_ds(a0)],
+                                 ["F", "robot"], ["q_sss", "a2_s", "a1_s", "a0_s"]),
+    )
+
+
 class DiamondModel:
-    """CasADi functions of one robot: kinematics, hybrid dynamics and path coefficients."""
+    """The model's functions bound to one robot (CasADi Functions of r, v, a only)."""
 
     def __init__(self, robot: Robot):
         self.robot = robot
         self.mass = MassModel.of(robot)
-        m = self.mass
-        r = ca.SX.sym("r", 2)
-        v = ca.SX.sym("v", 2)
-        a = ca.SX.sym("a", 2)
-        q = _ik_expr(robot, r)
-        J = ca.jacobian(q, r)
-        Jv = ca.mtimes(J, v)
-        # (∂(J v)/∂r)·w = Σ_k (∂J/∂r_k) w_k v = J̇(r, w)·v; with w = v it is J̇ v.
-        Jdot_v = ca.mtimes(ca.jacobian(Jv, r), v)
-        JinvT = ca.inv(J.T)
-        G = m.gravity_moment * robot.g * ca.cos(q)
-        D = m.I_a * J + m.M * JinvT
-        Hv = m.I_a * Jdot_v
-        grav = G + m.M * robot.g * ca.mtimes(JinvT, ca.DM([0.0, 1.0]))
-        tau = ca.mtimes(D, a) + Hv + grav
-
-        self.ik = ca.Function("ik", [r], [q], ["r"], ["q"])
-        self.conditioning = ca.Function(
-            "conditioning", [r], [_conditioning_expr(robot, r)], ["r"], ["measures"])
-        self.jacobian = ca.Function("jacobian", [r], [J], ["r"], ["J"])
+        g = generic_model()
+        th = ca.DM(robot_vector(robot))
+        r, v, a = ca.SX.sym("r", 2), ca.SX.sym("v", 2), ca.SX.sym("a", 2)
+        self.ik = ca.Function("ik", [r], [g.ik(r, th)], ["r"], ["q"])
+        self.jacobian = ca.Function("jacobian", [r], [g.jacobian(r, th)], ["r"], ["J"])
+        self.conditioning = ca.Function("conditioning", [r], [g.conditioning(r, th)],
+                                        ["r"], ["measures"])
         self.inverse_dynamics = ca.Function(
-            "inverse_dynamics", [r, v, a], [tau], ["r", "v", "a"], ["tau"])
-        self.hybrid_terms = ca.Function(
-            "hybrid_terms", [r, v], [D, Hv, grav], ["r", "v"], ["D", "Hv", "g"])
-        self.joint_rates = ca.Function(
-            "joint_rates", [r, v, a], [ca.mtimes(J, v), ca.mtimes(J, a) + Jdot_v],
-            ["r", "v", "a"], ["qd", "qdd"])
-
-        # Path coefficients (eq. 4): with v = f' ṡ, a = f' s̈ + f'' ṡ².
-        f_s = ca.SX.sym("f_s", 2)
-        f_ss = ca.SX.sym("f_ss", 2)
-        D_r, _, g_r = (ca.substitute(x, v, f_s) for x in (D, Hv, grav))
-        Jdot_fs_fs = ca.substitute(Jdot_v, v, f_s)
-        q_s = ca.mtimes(J, f_s)
-        q_ss = ca.mtimes(J, f_ss) + Jdot_fs_fs
-        a2 = ca.mtimes(D_r, f_s)
-        a1 = ca.mtimes(D_r, f_ss) + m.I_a * Jdot_fs_fs
-        a0 = g_r
-        self.path_terms = ca.Function(
-            "path_terms", [r, f_s, f_ss], [q, q_s, q_ss, a2, a1, a0, ca.det(J)],
-            ["r", "f_s", "f_ss"], ["q", "q_s", "q_ss", "a2", "a1", "a0", "detJ"])
+            "inverse_dynamics", [r, v, a], [g.inverse_dynamics(r, v, a, th)],
+            ["r", "v", "a"], ["tau"])
 
     # --- numpy conveniences ----------------------------------------------------------------
 

@@ -1,107 +1,223 @@
-"""Maximum path velocity curve, paper Section 3 (eqs. 5–12).
+"""Maximum path velocity curve, paper Section 3 (eqs. 5–12), for any set of limits.
 
-For each joint the torque limit |a2_i s̈ + a1_i ṡ² + a0_i| ≤ τ_max bounds s̈ to an interval
-(eq. 6–7). At a given ṡ² = b a path acceleration exists iff the two intervals overlap, which
-the paper writes as the pair of inequalities A b + B + C ≥ 0, −A b − B + C ≥ 0 (eq. 8–9) with
-A = a1_1/a2_1 − a1_2/a2_2, B = a0_1/a2_1 − a0_2/a2_2, C = τ_max(|1/a2_1| + |1/a2_2|).
+Acceleration-level limits (order 2) bound s̈ at a given b = ṡ² to an interval (eq. 6–7); a
+path acceleration exists iff the intervals of all rows overlap. For two scalar rows j, k,
+each sign-normalised so that its s̈ coefficient α ≥ 0 (a row |α a + β b + γ| ≤ B with α < 0
+is multiplied by −1), "the lower end of k lies below the upper end of j" reads, multiplied
+by α_j α_k ≥ 0 so that no division is needed:
 
-Multiplying by |a2_1 a2_2| removes the divisions and covers the a2_i = 0 cases of eq. (7)
-in the same formula. With each joint's row sign-normalised so that a2_i ≥ 0
-(a row with a2_i < 0 is multiplied by −1, which leaves |τ_i| ≤ τ_max unchanged):
+    (α_k β_j − α_j β_k) b ≤ α_k B_j + α_j B_k + α_j γ_k − α_k γ_j             (K_jk b ≤ E_jk)
 
-    |K b + E| ≤ S,   K = a1_1 a2_2 − a1_2 a2_1,  E = a0_1 a2_2 − a0_2 a2_1,
-                     S = τ_max (a2_1 + a2_2)
-
-If a2_1 = 0 this is exactly |a1_1 b + a0_1| ≤ τ_max scaled by a2_2 (joint 1 cannot be
-influenced by s̈, so it bounds ṡ directly); if both vanish, each joint bounds b on its own.
-The largest admissible b gives ṡ_max^τ (eq. 10); the joint-velocity limit gives
-ṡ_max^v = q̇_max min_i 1/|q'_i| (eq. 11–12); the MPVC is their minimum (eq. 12).
+For the paper's pair of torque rows this is its eqs. (8–9) times |a2_1 a2_2| (which also
+covers a2_i = 0, eq. 7: a joint that s̈ cannot influence bounds b by itself). Every pair
+(j, k) gives a half-line in b; their intersection is the admissible set of b, an interval,
+and its upper end is b_max (eq. 10). Rows of dimension d > 1 (a Euclidean norm, e.g. the
+platform acceleration ‖f' s̈ + f'' ṡ²‖ ≤ A) give an interval of s̈ by the roots of a
+quadratic; with them b_max is found by bisection (the admissible set of (s̈, b) is convex,
+so the admissible b form an interval). Speed-level limits (order 1) bound b directly:
+b ≤ B_j²/‖g_j‖² (eq. 11–12). The MPVC is the minimum of all (eq. 12).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .coefficients import Coefficients
 
-A2_ZERO = 1e-12  # N m s^2/m: |a2_i| below this counts as a zero-inertia point (eq. 7)
+A2_ZERO = 1e-12  # |α| below this (in the row's units) counts as a zero-inertia point (eq. 7)
+BISECTION_STEPS = 60  # halvings of b's bracket where norm rows need bisection (2^-60 relative)
 
 
 @dataclass(frozen=True)
 class MPVC:
-    """ṡ_max^τ, ṡ_max^v and their minimum [m/s] at the path parameters s [m], all (n,).
+    """Largest admissible ṡ [m/s] at the path parameters s [m], all (n,).
 
-    ``static_ok`` is False where no s̈ can hold the torque limits even at ṡ = 0 (the motors
+    sd_accel: from the acceleration-level limits together (the paper's torque part);
+    sd_speed: per speed-level limit name its curve; sd_max their minimum. ``static_ok`` is
+    False where no s̈ keeps the acceleration-level limits even at ṡ = 0 (the motors
     cannot carry the robot against gravity there).
     """
 
     s: np.ndarray
-    sd_tau: np.ndarray
-    sd_vel: np.ndarray
-    static_ok: np.ndarray
+    sd_accel: np.ndarray
+    sd_speed: dict = field(default_factory=dict)
+    static_ok: np.ndarray | None = None
 
     @property
     def sd_max(self) -> np.ndarray:
-        return np.minimum(self.sd_tau, self.sd_vel)
+        out = self.sd_accel
+        for v in self.sd_speed.values():
+            out = np.minimum(out, v)
+        return out
 
 
-def _normalised(c: Coefficients):
-    sign = np.where(c.a2 < 0, -1.0, 1.0)
-    return c.a2 * sign, c.a1 * sign, c.a0 * sign
+@dataclass(frozen=True)
+class AccelerationRows:
+    """The acceleration-level rows of some limits at n points, sign-normalised.
+
+    Scalar rows: |alpha a + beta b + gamma| ≤ bound, arrays (n, R), alpha ≥ 0, bound (R,).
+    Norm rows: ‖u a + w b + v‖ ≤ norm_bound, u, w, v (n, Q, d), norm_bound (Q,).
+    """
+
+    alpha: np.ndarray
+    beta: np.ndarray
+    gamma: np.ndarray
+    bound: np.ndarray
+    u: np.ndarray
+    w: np.ndarray
+    v: np.ndarray
+    norm_bound: np.ndarray
+
+    @classmethod
+    def of(cls, c: Coefficients, limits) -> "AccelerationRows":
+        """Rows of the order-2 limits at the points of c."""
+        n = len(c.s)
+        scalar, norm = [], []
+        for lim in limits:
+            if lim.order != 2:
+                continue
+            co = lim.coefficients(c)
+            zero = np.zeros((n, lim.m, lim.dim))
+            a, b, g = (co.get(k, zero) for k in ("sdd", "sd2", "one"))
+            B = np.full(lim.m, float(lim.bound))
+            (scalar if lim.dim == 1 else norm).append((a, b, g, B))
+        if scalar:
+            al, be, ga = (np.concatenate([x[i][:, :, 0] for x in scalar], axis=1)
+                          for i in range(3))
+            B = np.concatenate([x[3] for x in scalar])
+            sign = np.where(al < 0, -1.0, 1.0)
+            al, be, ga = al * sign, be * sign, ga * sign
+        else:
+            al = be = ga = np.zeros((n, 0))
+            B = np.zeros(0)
+        if norm:  # (rows of different dimensions would need padding: none so far)
+            u, w, v = (np.concatenate([x[i] for x in norm], axis=1) for i in range(3))
+            QB = np.concatenate([x[3] for x in norm])
+        else:
+            u = w = v = np.zeros((n, 0, 1))
+            QB = np.zeros(0)
+        return cls(al, be, ga, B, u, w, v, QB)
+
+    def interval(self, b: np.ndarray):
+        """The admissible s̈ at b = ṡ² (n,): (lo, hi), each (n,); lo > hi where none."""
+        b = np.asarray(b, dtype=float)
+        n = len(b)
+        lo = np.full(n, -np.inf)
+        hi = np.full(n, np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = self.beta * b[:, None] + self.gamma
+            pos = self.alpha > A2_ZERO
+            up = np.where(pos, (self.bound - r) / self.alpha, np.inf)
+            dn = np.where(pos, (-self.bound - r) / self.alpha, -np.inf)
+            # a zero-inertia row bounds b alone: no s̈ if it is broken
+            broken = ~pos & (np.abs(r) > self.bound)
+            hi = np.minimum(hi, np.min(up, axis=1, initial=np.inf))
+            lo = np.maximum(lo, np.max(dn, axis=1, initial=-np.inf))
+            hi = np.where(np.any(broken, axis=1), -np.inf, hi)
+            if self.u.shape[1]:
+                rr = self.w * b[:, None, None] + self.v        # (n, Q, d)
+                uu = np.sum(self.u**2, axis=2)
+                ur = np.sum(self.u * rr, axis=2)
+                disc = ur**2 - uu * (np.sum(rr**2, axis=2) - self.norm_bound**2)
+                free = uu <= A2_ZERO**2
+                root = np.sqrt(np.maximum(disc, 0.0))
+                q_hi = np.where(free, np.inf, (-ur + root) / uu)
+                q_lo = np.where(free, -np.inf, (-ur - root) / uu)
+                bad = (disc < 0) | (free & (np.sum(rr**2, axis=2) > self.norm_bound**2))
+                hi = np.minimum(hi, np.min(np.where(bad, -np.inf, q_hi), axis=1))
+                lo = np.maximum(lo, np.max(np.where(bad, np.inf, q_lo), axis=1))
+        return lo, hi
+
+    def b_max(self):
+        """Largest admissible b [m²/s²] (n,) and whether b = 0 is admissible (n,)."""
+        al, be, ga, B = self.alpha, self.beta, self.gamma, self.bound
+        n = al.shape[0]
+        # pairwise half-lines K b ≤ E, j the upper and k the lower end
+        K = al[:, None, :] * be[:, :, None] - al[:, :, None] * be[:, None, :]
+        E = (al[:, None, :] * B[None, :, None] + al[:, :, None] * B[None, None, :]
+             + al[:, :, None] * ga[:, None, :] - al[:, None, :] * ga[:, :, None])
+        K, E = K.reshape(n, -1), E.reshape(n, -1)
+        # zero-inertia rows bound b by themselves (their pairs with each other vanish)
+        zero = al <= A2_ZERO
+        K = np.concatenate([K, np.where(zero, be, 0.0), np.where(zero, -be, 0.0)], axis=1)
+        E = np.concatenate([E, np.where(zero, B - ga, 0.0), np.where(zero, B + ga, 0.0)],
+                           axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ub = np.where(K > 0, E / K, np.inf)
+        b_max = np.min(ub, axis=1, initial=np.inf)
+        static_ok = np.all(E >= 0, axis=1) if E.shape[1] else np.ones(n, bool)
+        b_max = np.maximum(b_max, 0.0)
+        if self.u.shape[1]:
+            lo, hi = self.interval(np.zeros(n))
+            static_ok &= lo <= hi
+            b_max = self._bisect(b_max, static_ok)
+        return b_max, static_ok
+
+    def _bisect(self, b_hi, ok):
+        """The largest admissible b below b_hi where norm rows are present (convex set)."""
+        finite = np.isfinite(b_hi)
+        top = np.where(finite, b_hi, 1.0)
+        lo_b = np.zeros_like(top)
+        # grow an unbounded bracket until it is inadmissible
+        for _ in range(200):
+            l_, h_ = self.interval(top)
+            grow = ~finite & (l_ <= h_)
+            if not np.any(grow):
+                break
+            top = np.where(grow, 4 * top, top)
+        l_, h_ = self.interval(top)
+        good = l_ <= h_
+        hi_b = top.copy()
+        for _ in range(BISECTION_STEPS):
+            mid = 0.5 * (lo_b + hi_b)
+            l_, h_ = self.interval(mid)
+            adm = l_ <= h_
+            lo_b = np.where(adm, mid, lo_b)
+            hi_b = np.where(adm, hi_b, mid)
+        return np.where(good, top, np.where(ok, lo_b, 0.0))
 
 
-def torque_b_max(c: Coefficients, tau_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """Largest b = ṡ² [m²/s²] admissible for the torque limits, and static feasibility."""
-    a2, a1, a0 = _normalised(c)
-    K = a1[:, 0] * a2[:, 1] - a1[:, 1] * a2[:, 0]
-    E = a0[:, 0] * a2[:, 1] - a0[:, 1] * a2[:, 0]
-    S = tau_max * (a2[:, 0] + a2[:, 1])
-    b_max = np.full(len(c.s), np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        b_max = np.where(K > 0, (S - E) / K, b_max)
-        b_max = np.where(K < 0, (S + E) / -K, b_max)
-    static_ok = np.abs(E) <= S
-    # Both joints with a2 = 0: each bounds b directly.
-    both = (a2[:, 0] <= A2_ZERO) & (a2[:, 1] <= A2_ZERO)
-    if np.any(both):
-        for i in range(2):
-            k1, k0 = a1[both, i], a0[both, i]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lim = np.where(k1 > 0, (tau_max - k0) / k1,
-                               np.where(k1 < 0, (tau_max + k0) / -k1, np.inf))
-            b_max[both] = np.minimum(b_max[both], lim)
-            static_ok[both] &= np.abs(k0) <= tau_max
-    return np.maximum(b_max, 0.0), static_ok
-
-
-def velocity_b_max(c: Coefficients, qd_max: float | None) -> np.ndarray:
-    """Largest b admissible for |q'_i| ṡ ≤ q̇_max (eq. 11), [m²/s²]."""
-    if qd_max is None:
-        return np.full(len(c.s), np.inf)
-    qs2 = np.max(c.q_s**2, axis=1)
+def speed_b_max(c: Coefficients, limit, scale=1.0) -> np.ndarray:
+    """Largest b admissible for one speed-level limit ‖g_j‖ ṡ ≤ B (eq. 11), [m²/s²], (n,)."""
+    g = limit.coefficients(c)["sd"]                    # (n, m, d)
+    g2 = np.max(np.sum(g**2, axis=2), axis=1)
+    B = limit.bound * np.asarray(scale, dtype=float)
     with np.errstate(divide="ignore"):
-        return np.where(qs2 > 0, qd_max**2 / qs2, np.inf)
+        return np.where(g2 > 0, B**2 / g2, np.inf)
 
 
-def mpvc(c: Coefficients, tau_max: float, qd_max: float | None) -> MPVC:
-    b_tau, ok = torque_b_max(c, tau_max)
-    return MPVC(s=c.s, sd_tau=np.sqrt(b_tau), sd_vel=np.sqrt(velocity_b_max(c, qd_max)),
-                static_ok=ok)
+def b_cap(c: Coefficients, limits) -> np.ndarray:
+    """The MPVC in b = ṡ² from every speed-level limit alone (n,), inf without any."""
+    out = np.full(len(c.s), np.inf)
+    for lim in limits:
+        if lim.order == 1:
+            out = np.minimum(out, speed_b_max(c, lim))
+    return out
 
 
-def check_static(dyn) -> None:
+def mpvc(c: Coefficients, limits) -> MPVC:
+    """The maximum path velocity curve of ``limits`` at the points of c."""
+    b_acc, ok = AccelerationRows.of(c, limits).b_max()
+    speed = {lim.name: np.sqrt(speed_b_max(c, lim)) for lim in limits if lim.order == 1}
+    return MPVC(s=c.s, sd_accel=np.sqrt(b_acc), sd_speed=speed, static_ok=ok)
+
+
+def check_static(dyn, limits) -> None:
     """Raise InfeasibleError where the motors cannot hold the robot at rest on the path."""
     from .errors import InfeasibleError
 
     c = dyn.fine
-    _, ok = torque_b_max(c, dyn.problem.limits.tau_max)
+    _, ok = AccelerationRows.of(c, limits).b_max()
     if not np.all(ok):
         k = int(np.argmin(ok))
-        tau_static = np.max(np.abs(c.a0[k]))
+        lim = next((x for x in limits if x.name == "torque"), None)
+        need = (f" (gravity alone needs {np.max(np.abs(c.a0[k])):.3g} N m)"
+                if lim is not None else "")
+        which = ", ".join(str(x) for x in limits if x.order == 2)
+        bound = f" = {lim.bound:g} N m" if lim is not None else ""
         raise InfeasibleError(
-            f"limits.tau_max = {dyn.problem.limits.tau_max:g} N m cannot hold the robot at "
-            f"s = {c.s[k]:.4f} m, r = ({c.f[k, 0]:.4f}, {c.f[k, 1]:.4f}) m: no path "
-            f"acceleration keeps both torques within the limit there (gravity alone needs "
-            f"{tau_static:.3g} N m)", s=float(c.s[k]))
+            f"{'limits.tau_max' if lim is not None else which}{bound} cannot hold the robot "
+            f"at s = {c.s[k]:.4f} m, r = ({c.f[k, 0]:.4f}, {c.f[k, 1]:.4f}) m: no path "
+            f"acceleration keeps {which} there{need}", s=float(c.s[k]))

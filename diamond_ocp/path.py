@@ -1,4 +1,4 @@
-"""The five-segment pick-and-place path of paper Section 4 (SPEC §3).
+"""The five-segment pick-and-place path of paper Section 4 (docs/reference.md, "Path").
 
 Every segment is a polynomial in its own parameter u ∈ [0, length]:
 r(u) = Σ_j c_j u^j with c_j ∈ R² (degree 1 for the straight lines, 5 for the corners).
@@ -28,12 +28,13 @@ point ŝ₁ = ∫₀^ŝ₁ |f'(ŝ; ŝ₁)| dŝ is solved to 1e-12 m.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from .config import PathSpec
 
-S1_TOL = 1e-12  # m, tolerance of the arc-length fixed point for ŝ₁ (SPEC §3)
+S1_TOL = 1e-12  # m, tolerance of the arc-length fixed point for ŝ₁
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(64)  # exact for |f'| to ~1e-16
 
 
@@ -85,6 +86,7 @@ def _arc_length(a: np.ndarray, b: np.ndarray, s1: float) -> float:
     return 0.5 * s1 * float(np.dot(_GL_WEIGHTS, np.hypot(da, db)))
 
 
+@lru_cache(maxsize=64)
 def corner_s1(x1: float, y1: float, second: bool) -> float:
     """Solve the fixed point ŝ₁ = arc length of the corner curve built with ŝ₁ (to 1e-12 m).
 
@@ -141,19 +143,41 @@ class Path:
         """s at the segment boundaries, including 0 and L (m)."""
         return np.array([seg.s0 for seg in self.segments] + [self.length])
 
-    def segment_index(self, s: np.ndarray) -> np.ndarray:
+    def segment_index(self, s: np.ndarray, side: str = "right") -> np.ndarray:
+        """Index of the segment of each s; at a segment joint the one after it
+        (side "right") or before it (side "left", the limit from the left)."""
         starts = np.array([seg.s0 for seg in self.segments])
-        return np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self.segments) - 1)
+        return np.clip(np.searchsorted(starts, s, side=side) - 1, 0, len(self.segments) - 1)
 
-    def eval(self, s, order: int = 0) -> np.ndarray:
-        """d^order f / ds^order at s (array, m), shape (len(s), 2)."""
+    def eval(self, s, order: int = 0, side: str = "right") -> np.ndarray:
+        """d^order f / ds^order at s (array, m), shape (len(s), 2); at a segment joint the
+        derivative of the segment after it, or before it with side="left"."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
-        idx = self.segment_index(s)
+        idx = self.segment_index(s, side)
         out = np.empty(s.shape + (2,))
         for i, seg in enumerate(self.segments):
             m = idx == i
             if np.any(m):
                 out[m] = seg.eval(s[m] - seg.s0, order)
+        return out
+
+    def derivatives(self, s, orders: int = 4, side: str = "right") -> np.ndarray:
+        """f and its first orders − 1 s-derivatives at s: (len(s), orders, 2)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        idx = self.segment_index(s, side)
+        out = np.empty((len(s), orders, 2))
+        for i, seg in enumerate(self.segments):
+            m = np.flatnonzero(idx == i)
+            if len(m) == 0:
+                continue
+            u = s[m] - seg.s0
+            powers = u[:, None] ** np.arange(len(seg.coeffs))  # (n, deg+1)
+            for order in range(orders):
+                c = seg.coeffs[order:]
+                fac = np.ones(len(c))
+                for k in range(order):
+                    fac *= np.arange(order, len(seg.coeffs)) - k
+                out[m, order] = powers[:, : len(c)] @ (fac[:, None] * c) if len(c) else 0.0
         return out
 
     def casadi_function(self):
@@ -175,8 +199,9 @@ class Path:
         return ca.Function("path", [s], outs, ["s"], ["f", "f_s", "f_ss", "f_sss"])
 
 
+@lru_cache(maxsize=256)
 def build_path(spec: PathSpec) -> Path:
-    """The five segments of SPEC §3; zero-length straight segments are left out."""
+    """The five segments of the path; zero-length straight segments are left out."""
     (xp, yp), (xq, yq) = spec.pick, spec.place
     c = spec.corner
     sign = 1.0 if xq > xp else -1.0

@@ -1,19 +1,48 @@
-"""Figures of SPEC §7 (PNG). matplotlib is imported here only."""
+"""Figures (PNG) of a result, a sweep, a study. matplotlib is imported here only.
+
+Where pyplot is already in use (a notebook, an interactive session) the figures are pyplot
+figures, shown as usual; otherwise (the command line) plain Agg figures, without loading
+pyplot. Curves are drawn from the verification samples of a result (Result.dense), not
+from the export rate.
+"""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from .result import Result
+from .config import unit
+from .result import ACTIVE_TOL, Result
+
+PLOT_FILES = ("path.png", "phase_plane.png", "joints.png", "path_derivatives.png",
+              "limits.png", "active_constraints.png")
+
+
+class _Figures:
+    """subplots() and close() through pyplot where it is loaded, else without it."""
+
+    @staticmethod
+    def subplots(*args, **kwargs):
+        if "matplotlib.pyplot" in sys.modules:
+            return sys.modules["matplotlib.pyplot"].subplots(*args, **kwargs)
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=kwargs.pop("figsize", None))
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(*args, **kwargs)
+        return fig, axes
+
+    @staticmethod
+    def close(fig):
+        if "matplotlib.pyplot" in sys.modules:
+            sys.modules["matplotlib.pyplot"].close(fig)
 
 
 def _plt():
-    # The backend is the caller's choice (inline in a notebook); the CLI selects Agg.
-    import matplotlib.pyplot as plt
-
-    return plt
+    return _Figures
 
 
 def draw_robot(ax, model, r, color="0.3", alpha=1.0) -> None:
@@ -60,19 +89,22 @@ def plot_phase_plane(result: Result, ax=None, others=()):
     For a phase-plane result the forward and backward integration curves and the
     switching points are drawn too.
     """
+    from .limits import active_limits
     from .mpvc import mpvc
 
     plt = _plt()
     if ax is None:
         fig, ax = plt.subplots(figsize=(8, 4.5))
     dyn = result.dynamics
-    lim = dyn.problem.limits
+    limits = [lim for lim in active_limits(dyn.problem.limits) if lim.order <= 2]
     c = dyn.fine
-    m = mpvc(c, lim.tau_max, lim.qd_max)
-    ax.plot(c.s, np.minimum(m.sd_tau, 10 * np.nanmax(m.sd_max)), "C3-", lw=1,
-            label=r"$\dot s^\tau_{max}$ (torque)")
-    if lim.qd_max is not None:
-        ax.plot(c.s, m.sd_vel, "C1-", lw=1, label=r"$\dot s^v_{max}$ (joint speed)")
+    m = mpvc(c, limits)
+    accel = ", ".join(lim.name.replace("_", " ") for lim in limits if lim.order == 2)
+    ax.plot(c.s, np.minimum(m.sd_accel, 10 * np.nanmax(m.sd_max)), "C3-", lw=1,
+            label=rf"$\dot s_{{max}}$ ({accel})")
+    for k, (name, curve) in enumerate(m.sd_speed.items()):
+        ax.plot(c.s, curve, f"C{[1, 8, 7][k % 3]}-", lw=1,
+                label=rf"$\dot s_{{max}}$ ({name.replace('_', ' ')})")
     ax.plot(c.s, m.sd_max, "k--", lw=0.8, label="MPVC")
     curves = result.info.get("curves")
     if curves is not None:
@@ -110,7 +142,7 @@ def plot_phase_plane(result: Result, ax=None, others=()):
 
 def plot_joints(result: Result, columns=None):
     plt = _plt()
-    d = columns or result.sample()
+    d = columns or result.dense()
     lim = result.problem.limits
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     t = d["t"] * 1e3
@@ -134,7 +166,7 @@ def plot_joints(result: Result, columns=None):
 
 def plot_path_derivatives(result: Result, columns=None):
     plt = _plt()
-    d = columns or result.sample()
+    d = columns or result.dense()
     lim = result.problem.limits
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     t = d["t"] * 1e3
@@ -154,42 +186,69 @@ def plot_path_derivatives(result: Result, columns=None):
     return fig
 
 
-def plot_active_constraints(result: Result, columns=None):
-    """Where each limit is active (within ACTIVE_TOL), over time, above ṡ(t)."""
+def plot_limits(result: Result):
+    """Every configured limit's value over its bound against time (one line per row; the
+    dotted ones the method does not enforce), from the verification samples."""
     plt = _plt()
-    d = columns or result.sample()
-    flags = result.active_flags(d)
+    chk = result.verification
+    order = np.argsort(chk.t, kind="stable")
+    t = chk.t[order] * 1e3
+    fig, ax = plt.subplots(figsize=(8, 4))
+    k = 0
+    for lim in result.limits:
+        ratio = chk.ratio(lim)[order]
+        style = "-" if lim.name in result.enforced else ":"
+        for j, label in enumerate(lim.labels):
+            row = f" {j + 1}" if len(set(lim.labels)) < lim.m else ""
+            name = label if len(set(lim.labels)) == lim.m else f"{label}{row}"
+            ax.plot(t, ratio[:, j], style, color=f"C{k % 10}", lw=1.2,
+                    label=f"{name}: {lim.quantity} / {lim.bound:g} {lim.unit}")
+            k += 1
+    ax.axhline(1.0, color="k", ls="--", lw=0.8)
+    ax.set_xlabel("time [ms]")
+    ax.set_ylabel("value / limit [-]")
+    ax.set_title("Limits used (dotted: not enforced by the method)")
+    ax.legend(fontsize=7, loc="lower center", ncol=2)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def plot_active_constraints(result: Result, columns=None):
+    """Where each enforced limit is active (within ACTIVE_TOL), over time, above ṡ(t)."""
+    plt = _plt()
+    d = columns or result.dense()
+    active = result.active_constraints()
+    names = list(active["fraction_of_time"])
     fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True,
                                    gridspec_kw={"height_ratios": [1, 1.3]})
-    t = d["t"] * 1e3
-    ax0.plot(t, d["sd"], "C0-")
+    ax0.plot(d["t"] * 1e3, d["sd"], "C0-")
     ax0.set_ylabel(r"$\dot s$ [m/s]")
     ax0.grid(alpha=0.3)
-    dt = np.diff(t, append=t[-1])
-    for row, f in enumerate(flags.values()):
-        spans = [(t[k], max(dt[k], 1e-6)) for k in np.flatnonzero(f)]
-        ax1.broken_barh(spans, (row - 0.4, 0.8), color=f"C{row % 10}")
-    ax1.set_yticks(range(len(flags)))
-    ax1.set_yticklabels(list(flags))
-    ax1.set_ylim(-0.6, max(len(flags) - 0.4, 0.6))
+    for run in active["intervals"]:
+        row = names.index(run["constraint"])
+        t0, t1 = run["t_start"] * 1e3, run["t_end"] * 1e3
+        ax1.broken_barh([(t0, max(t1 - t0, 1e-3))], (row - 0.4, 0.8), color=f"C{row % 10}")
+    ax1.set_yticks(range(len(names)))
+    ax1.set_yticklabels(names)
+    ax1.set_ylim(-0.6, max(len(names) - 0.4, 0.6))
     ax1.set_xlabel("time [ms]")
-    ax1.set_title("Active limits (within 0.5 %)", fontsize=10)
+    ax1.set_title(f"Active limits (within {100 * ACTIVE_TOL:g} %)", fontsize=10)
     ax1.grid(alpha=0.3, axis="x")
     fig.tight_layout()
     return fig
 
 
-def save_all(result: Result, out_dir: Path, columns=None) -> list[Path]:
-    """Write path.png, phase_plane.png, joints.png, path_derivatives.png and
-    active_constraints.png."""
-    figs = {
-        "path.png": plot_path(result),
-        "phase_plane.png": plot_phase_plane(result),
-        "joints.png": plot_joints(result, columns),
-        "path_derivatives.png": plot_path_derivatives(result, columns),
-        "active_constraints.png": plot_active_constraints(result, columns),
+def save_all(result: Result, out_dir: Path) -> list[Path]:
+    """Write the figures of PLOT_FILES into out_dir."""
+    makers = {
+        "path.png": plot_path,
+        "phase_plane.png": plot_phase_plane,
+        "joints.png": plot_joints,
+        "path_derivatives.png": plot_path_derivatives,
+        "limits.png": plot_limits,
+        "active_constraints.png": plot_active_constraints,
     }
-    return [save_figure(fig, Path(out_dir) / name) for name, fig in figs.items()]
+    return [save_figure(makers[name](result), Path(out_dir) / name) for name in PLOT_FILES]
 
 
 def plot_convergence(conv: dict, ax=None):
@@ -275,8 +334,6 @@ def plot_sweep(rows: list, keys, values, ax=None):
     """Traversal time over the swept keys (sweep.run_sweep rows): a line for one key, a heat
     map for two (cells without an optimal/acceptable solve are hatched grey and named in
     the legend), and T against each key for more."""
-    from .sweep import unit
-
     plt = _plt()
     ok = {"optimal", "acceptable"}
     by_task = {r["task"]: r for r in rows}

@@ -1,30 +1,32 @@
-"""The one result object of a solve, resampled on demand (SPEC §7–8)."""
+"""The one result object of a solve, resampled on demand (docs/reference.md, "Output files").
+
+Its peaks and active limits come from a verification of the continuous trajectory that does
+not depend on any export rate: every limit measured at VERIFY_SAMPLES points in time inside
+every interval, at every node and at the switching points (limits.check_profile).
+"""
 
 from __future__ import annotations
 
-import enum
+import time
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
 import numpy as np
 
-ACTIVE_TOL = 5e-3  # a limit counts as active where it is used to within 0.5 %
+from .errors import InfeasibleError, SolverError
+from .limits import active_limits, check_profile, every_limit
+from .status import Status
+
+ACTIVE_TOL = 5e-3    # a limit counts as active where it is used to within 0.5 %
+LIMIT_TOL = 5e-3     # verified peaks above a limit by more than this are never "optimal"
+VERIFY_SAMPLES = 8   # points per interval of the verification (the back-off's density)
+VERIFY_POINTS = 4000  # fewer per interval where a profile has more than this many intervals
 
 COLUMNS = ("t", "s", "sd", "sdd", "sddd", "x", "y", "vx", "vy", "ax", "ay",
            "q1", "q2", "qd1", "qd2", "qdd1", "qdd2", "tau1", "tau2")
 
-
-class Status(str, enum.Enum):
-    OPTIMAL = "optimal"              # solver converged to its tolerance
-    ACCEPTABLE = "acceptable"        # converged to Ipopt's looser "acceptable" level
-    INFEASIBLE = "infeasible"        # no trajectory keeps the limits
-    MAX_ITER = "max_iter"            # iteration limit reached
-    FAILED = "failed"                # any other solver failure
-
-    @property
-    def ok(self) -> bool:
-        return self in (Status.OPTIMAL, Status.ACCEPTABLE)
+__all__ = ["COLUMNS", "Result", "Status"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,7 +35,9 @@ class Result:
 
     traversal_time [s], solve_time [s] (wall time of the solve, construction included),
     profile: the time parametrisation s(t) (see profile.py), dynamics: the model along the
-    path, used to resample every column of SPEC §7.
+    path, used to resample every column of trajectory.csv. enforced: the names of the
+    limits the method kept (the others are only measured); nlp_solver: the NLP solver that
+    produced it ("fast", "ipopt"; "" for the phase plane and the peers).
     """
 
     method: str
@@ -46,10 +50,18 @@ class Result:
     message: str = ""
     iterations: int = 0
     info: dict = field(default_factory=dict)
+    enforced: tuple = ()
+    nlp_solver: str = ""
+    warnings: tuple = ()
 
     @property
     def problem(self):
         return self.dynamics.problem
+
+    @property
+    def limits(self):
+        """The limits the problem sets (limits.Limit objects)."""
+        return active_limits(self.problem.limits)
 
     @property
     def impulsive_jerk(self) -> bool:
@@ -60,8 +72,8 @@ class Result:
 
     @property
     def enforces_jerk(self) -> bool:
-        """Whether the method kept the path-jerk (and optional rate) limits."""
-        return self.method == "jerk" or bool(self.info.get("jerk_limited"))
+        """Whether the method kept the path-jerk limit."""
+        return "jerk" in self.enforced
 
     def sample(self, rate: float | None = None) -> dict[str, np.ndarray]:
         """The columns of trajectory.csv at ``rate`` Hz (default output.sample_rate).
@@ -92,109 +104,84 @@ class Result:
         return {k: cols[k] for k in COLUMNS}
 
     @cached_property
-    def _columns(self) -> dict[str, np.ndarray]:
-        """The default-rate resampling the summary figures are computed on (once)."""
-        return self.sample()
+    def verification(self):
+        """Every kind of limit measured on the continuous trajectory (limits.Check), at
+        VERIFY_SAMPLES points per interval (fewer where there are more than VERIFY_POINTS
+        intervals), the nodes and the switching points."""
+        n = len(self.profile.dt)
+        per = max(1, min(VERIFY_SAMPLES, int(np.ceil(VERIFY_POINTS / max(n, 1)))))
+        extra = self.info.get("switch_times", ())
+        return check_profile(every_limit(self.problem.limits), self.dynamics, self.profile,
+                             per, extra)
+
+    def dense(self) -> dict[str, np.ndarray]:
+        """The columns at the verification's times (sorted): what the plots draw."""
+        return self.sample_at(np.unique(self.verification.t))
 
     @cached_property
     def _peaks(self) -> dict[str, float | None]:
-        d = self._columns
-        lim = self.problem.limits
-        tau = max(np.max(np.abs(d["tau1"])), np.max(np.abs(d["tau2"])))
-        qd = max(np.max(np.abs(d["qd1"])), np.max(np.abs(d["qd2"])))
-        jerk = np.max(np.abs(d["sddd"]))
-        qddd, tau_rate = self.rates(d)
-        peak_qddd = float(np.max(np.abs(qddd)))
-        peak_tau_rate = float(np.max(np.abs(tau_rate)))
-        return {
-            "peak_torque": float(tau),
-            "peak_velocity": float(qd),
-            "peak_jerk": float(jerk),
-            "peak_joint_jerk": peak_qddd,
-            "peak_torque_rate": peak_tau_rate,
-            "peak_torque_ratio": float(tau / lim.tau_max),
-            "peak_velocity_ratio": float(qd / lim.qd_max) if lim.qd_max else None,
-            # the phase-plane profile has s'' constant per step, jumping between steps: its
-            # jerk is impulsive, not the 0 of its sddd column, so no finite peak is reported
-            "peak_jerk_ratio": (float(jerk / lim.jerk_max)
-                                if lim.jerk_max and not self.impulsive_jerk else None),
-            "peak_joint_jerk_ratio": peak_qddd / lim.joint_jerk_max if lim.joint_jerk_max else None,
-            "peak_torque_rate_ratio": (peak_tau_rate / lim.tau_rate_max
-                                       if lim.tau_rate_max else None),
-        }
-
-    def rates(self, columns: dict[str, np.ndarray]):
-        """Joint jerk q⃛ [rad/s³] and torque rate τ̇ [N m/s], each (n, 2), at the samples:
-
-        q⃛ = q_s s⃛ + 3 q_ss ṡ s̈ + q_sss ṡ³,  τ̇ = a2_s ṡ s̈ + a2 s⃛ + a1_s ṡ³ + 2 a1 ṡ s̈ + a0_s ṡ.
-        """
-        s, sd, sdd, sddd = (columns[k][:, None] for k in ("s", "sd", "sdd", "sddd"))
-        c = self.dynamics.at(columns["s"])
-        q_sss = self.dynamics.q_sss(columns["s"])
-        a2_s, a1_s, a0_s = self.dynamics.torque_terms_s(columns["s"])
-        qddd = c.q_s * sddd + 3 * c.q_ss * sd * sdd + q_sss * sd**3
-        tau_rate = (a2_s * sd * sdd + c.a2 * sddd + a1_s * sd**3 + 2 * c.a1 * sd * sdd
-                    + a0_s * sd)
-        return qddd, tau_rate
+        chk = self.verification
+        out = {}
+        for lim in chk.limits:
+            impulsive = lim.order == 3 and self.impulsive_jerk
+            peak = None if impulsive else chk.peak(lim)
+            out[f"peak_{lim.summary}"] = peak
+            out[f"peak_{lim.summary}_ratio"] = (
+                None if peak is None or not lim.bound else peak / lim.bound)
+        return out
 
     @property
     def peak_torque_ratio(self) -> float:
-        """max |τ_i| / tau_max on the resampled trajectory."""
+        """max |τ_i| / tau_max on the verified trajectory."""
         return self._peaks["peak_torque_ratio"]
 
     @property
     def peak_velocity_ratio(self) -> float | None:
-        """max |θ̇_i| / qd_max on the resampled trajectory (None without qd_max)."""
+        """max |θ̇_i| / qd_max on the verified trajectory (None without qd_max)."""
         return self._peaks["peak_velocity_ratio"]
 
     @property
     def peak_jerk_ratio(self) -> float | None:
-        """max |s⃛| / jerk_max on the resampled trajectory (None without jerk_max)."""
+        """max |s⃛| / jerk_max on the verified trajectory (None without jerk_max)."""
         return self._peaks["peak_jerk_ratio"]
 
-    def active_flags(self, columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Per sample, which of the limits the method enforces are active (within
-        ACTIVE_TOL of their value)."""
-        lim = self.problem.limits
-        d = columns
-        edge = 1 - ACTIVE_TOL
-        flags = {f"tau{i}": np.abs(d[f"tau{i}"]) >= edge * lim.tau_max for i in (1, 2)}
-        if lim.qd_max is not None:
-            flags.update({f"qd{i}": np.abs(d[f"qd{i}"]) >= edge * lim.qd_max for i in (1, 2)})
-        if not self.enforces_jerk:  # convex and phase_plane without jerk do not
-            return flags
-        if lim.jerk_max is not None:
-            flags["jerk"] = np.abs(d["sddd"]) >= edge * lim.jerk_max
-        if lim.joint_jerk_max is not None or lim.tau_rate_max is not None:
-            qddd, tau_rate = self.rates(d)
-            if lim.joint_jerk_max is not None:
-                flags["joint_jerk"] = np.max(np.abs(qddd), axis=1) >= edge * lim.joint_jerk_max
-            if lim.tau_rate_max is not None:
-                flags["tau_rate"] = np.max(np.abs(tau_rate), axis=1) >= edge * lim.tau_rate_max
-        return flags
+    def peak_ratio(self, limit) -> float | None:
+        return self._peaks[f"peak_{limit.summary}_ratio"]
 
-    def active_constraints(self, columns: dict[str, np.ndarray] | None = None) -> dict:
-        """Which limit is active where: the fraction of the samples at which each limit is
-        active, and the runs of consecutive samples as intervals in t [s] and s [m]."""
-        d = columns or self._columns
-        flags = self.active_flags(d)
-        runs = []
-        for name, f in flags.items():
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(int), [0]])))
-            for k0, k1 in zip(edges[::2], edges[1::2]):
-                runs.append({"constraint": name, "t_start": float(d["t"][k0]),
-                             "t_end": float(d["t"][k1 - 1]), "s_start": float(d["s"][k0]),
-                             "s_end": float(d["s"][k1 - 1])})
+    def worst_excess(self) -> float:
+        """The largest relative excess over the limits the method enforces (0 if none)."""
+        ratios = [self.peak_ratio(lim) for lim in self.limits if lim.name in self.enforced]
+        return max([r - 1.0 for r in ratios if r is not None] + [0.0])
+
+    def active_constraints(self) -> dict:
+        """Which enforced limit is active when: the share of the time each is within
+        ACTIVE_TOL of its value, and the runs as intervals in t [s] and s [m]."""
+        chk = self.verification
+        order = np.argsort(chk.t, kind="stable")
+        t, s = chk.t[order], chk.s[order]
+        # time weight of each sample: half the gaps to its neighbours
+        w = np.diff(np.concatenate([[t[0]], 0.5 * (t[1:] + t[:-1]), [t[-1]]]))
+        total = max(t[-1] - t[0], 1e-300)
+        frac, runs = {}, []
+        for lim in self.limits:
+            if lim.name not in self.enforced:
+                continue
+            ratio = chk.ratio(lim)[order]
+            labels = dict.fromkeys(lim.labels)
+            for label in labels:
+                cols = [j for j, x in enumerate(lim.labels) if x == label]
+                f = np.max(ratio[:, cols], axis=1) >= 1 - ACTIVE_TOL
+                frac[label] = float(np.sum(w[f]) / total)
+                edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(int), [0]])))
+                for k0, k1 in zip(edges[::2], edges[1::2]):
+                    runs.append({"constraint": label, "t_start": float(t[k0]),
+                                 "t_end": float(t[k1 - 1]), "s_start": float(s[k0]),
+                                 "s_end": float(s[k1 - 1])})
         runs.sort(key=lambda r: r["t_start"])
-        return {"fraction_of_samples": {k: float(np.mean(f)) for k, f in flags.items()},
-                "intervals": runs}
-
-    @cached_property
-    def _active(self) -> dict:
-        return self.active_constraints()
+        return {"fraction_of_time": frac, "intervals": runs}
 
     def summary(self) -> dict[str, Any]:
-        """The content of summary.json (SPEC §7)."""
+        """The content of summary.json."""
         out = {
             "method": self.method,
             "N": self.N,
@@ -203,12 +190,55 @@ class Result:
             "status": self.status.value,
             "message": self.message,
             "iterations": self.iterations,
+            "nlp_solver": self.nlp_solver or None,
+            "enforced_limits": [str(lim) for lim in self.limits if lim.name in self.enforced],
+            "warnings": list(self.warnings),
         }
-        if self.status.ok:
+        if np.isfinite(self.traversal_time):
             out.update(self._peaks)
-            out["active_constraints"] = self._active
+            out["active_constraints"] = self.active_constraints()
         else:
-            out.update(peak_torque_ratio=None, peak_velocity_ratio=None, peak_jerk_ratio=None)
+            out.update({f"peak_{lim.summary}_ratio": None
+                        for lim in every_limit(self.problem.limits)})
+        for key in ("error_estimate", "refinement_rounds", "backoff_rounds"):
+            if key in self.info:
+                out[key] = self.info[key]
         out["path_length"] = self.dynamics.length
         out["config"] = self.problem.to_dict()
         return out
+
+
+def not_enforced_warnings(problem, method: str, enforced) -> tuple:
+    """One warning per configured limit the method does not enforce."""
+    return tuple(f"{lim} = {lim.bound:g} {lim.unit} is not enforced by method '{method}'"
+                 for lim in active_limits(problem.limits) if lim.name not in enforced)
+
+
+def finish(method: str, N: int, status: Status, profile, dyn, t0: float, *, message: str,
+           iterations: int, enforced, nlp_solver: str = "", **info) -> Result:
+    """The Result of a solve started at perf_counter() t0; raises InfeasibleError or
+    SolverError (with the Result attached) unless the status is ok."""
+    T = profile.duration if status.ok else float("nan")
+    if status.ok and not np.isfinite(T):  # e.g. a node at rest inside a too coarse grid
+        status, T = Status.FAILED, float("nan")
+        message += ", but the trajectory stops inside the path (grid too coarse: raise solver.N)"
+    warn = not_enforced_warnings(dyn.problem, method, enforced)
+    result = Result(method=method, N=N, status=status, traversal_time=T,
+                    solve_time=time.perf_counter() - t0, profile=profile, dynamics=dyn,
+                    message=message, iterations=iterations, info=info,
+                    enforced=tuple(enforced), nlp_solver=nlp_solver, warnings=warn)
+    raise_on_failure(result)
+    return result
+
+
+def raise_on_failure(result: Result) -> None:
+    if result.status.ok:
+        return
+    solver = result.nlp_solver or "solver"
+    if result.status is Status.INFEASIBLE:
+        raise InfeasibleError(
+            f"{result.method}: the solver found no trajectory within the limits "
+            f"({solver}: {result.message})", result=result)
+    raise SolverError(
+        f"{result.method}: the solver failed after {result.iterations} iterations "
+        f"(status {result.status.value}, {solver}: {result.message})", result=result)

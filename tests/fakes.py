@@ -24,18 +24,15 @@ class ConstantDynamics:
     def length(self):
         return self.L
 
-    def at(self, s):
+    def at(self, s, side="right", third=False):
         s = np.atleast_1d(np.asarray(s, dtype=float))
         n = len(s)
-        ones = np.ones((n, 2))
+        ones, zeros = np.ones((n, 2)), np.zeros((n, 2))
         f = np.column_stack([s, np.full(n, -0.7)])
-        return Coefficients(s=s, f=f, f_s=np.tile([1.0, 0.0], (n, 1)), f_ss=np.zeros((n, 2)),
-                            q=np.zeros((n, 2)), q_s=self.k * ones, q_ss=0 * ones,
-                            a2=self.m * ones, a1=0 * ones, a0=0 * ones)
-
-    def torque_terms_s(self, s):
-        zeros = np.zeros((len(np.atleast_1d(s)), 2))
-        return zeros, zeros, zeros
+        return Coefficients(s=s, f=f, f_s=np.tile([1.0, 0.0], (n, 1)), f_ss=zeros,
+                            f_sss=zeros, f_ssss=zeros, q=zeros, q_s=self.k * ones,
+                            q_ss=zeros, q_sss=zeros, a2=self.m * ones, a1=zeros, a0=zeros,
+                            a2_s=zeros, a1_s=zeros, a0_s=zeros)
 
     def closed_form_time(self):
         lim = self.problem.limits

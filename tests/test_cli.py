@@ -13,7 +13,7 @@ from diamond_ocp.result import COLUMNS
 from .conftest import BATTERY, ROOT
 
 FILES = {"summary.json", "trajectory.csv", "path.png", "phase_plane.png", "joints.png",
-         "path_derivatives.png", "active_constraints.png"}
+         "path_derivatives.png", "limits.png", "active_constraints.png"}
 
 
 def write_config(tmp_path, edit=None, name="task.yaml"):

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from diamond_ocp.phase_plane import solve_phase_plane
-from diamond_ocp.solvers import solve_convex, solve_jerk
+from diamond_ocp.planners.convex import solve_convex
+from diamond_ocp.planners.jerk import solve_jerk
+from diamond_ocp.planners.phase_plane import solve_phase_plane
 
 from .fakes import ConstantDynamics
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from diamond_ocp.solvers import solve
+from diamond_ocp.plan import solve
 
 from .conftest import variants
 
@@ -114,7 +114,7 @@ def test_third_derivatives_against_finite_differences(battery):
 def test_summary_reports_active_constraints(battery):
     r = solve(battery, "jerk", 200)
     act = r.summary()["active_constraints"]
-    frac = act["fraction_of_samples"]
+    frac = act["fraction_of_time"]
     assert set(frac) == {"tau1", "tau2", "qd1", "qd2", "jerk"}
     assert frac["jerk"] > 0.5  # a jerk-dominated motion at jerk_max = 1000 m/s^3
     for run in act["intervals"]:
@@ -122,10 +122,11 @@ def test_summary_reports_active_constraints(battery):
         assert run["constraint"] in frac
 
 
-def test_jerk_start_inside_the_limits_keeps_ipopt_short(jerk_solved):
-    """The slowed-down convex start (solvers.START_TIME_SCALE) lets Ipopt finish in 23–37
-    iterations on these tasks (108 on the battery task from the convex solution itself);
-    a deterministic count, not a timing. 60 leaves room for another BLAS."""
+def test_jerk_start_inside_the_limits_keeps_the_solve_short(jerk_solved):
+    """The slowed-down convex start (planners.jerk.START_TIME_SCALE) lets the fast solver
+    finish without falling back to Ipopt, in few iterations (Ipopt needs 23–37 on these
+    tasks, 108 on the battery task from the convex solution itself); a deterministic
+    count, not a timing."""
     for name, r in jerk_solved.items():
-        assert r.info["attempts"] == [("Solve_Succeeded", r.iterations)], name
+        assert r.info["attempts"] == [("fast", "Solve_Succeeded", r.iterations)], name
         assert r.iterations < 60, (name, r.iterations)

@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 from diamond_ocp.coefficients import Coefficients
-from diamond_ocp.mpvc import torque_b_max, velocity_b_max
-from diamond_ocp.phase_plane import phase_plane_curves, solve_phase_plane
-from diamond_ocp.solvers import solve, solve_convex
+from diamond_ocp.limits import JointSpeed, Torque
+from diamond_ocp.mpvc import AccelerationRows, speed_b_max
+from diamond_ocp.plan import solve
+from diamond_ocp.planners.convex import solve_convex
+from diamond_ocp.planners.phase_plane import phase_plane_curves, solve_phase_plane
 
 from .conftest import variants
 from .fakes import ConstantDynamics
@@ -19,7 +21,7 @@ class BuiltCase(ConstantDynamics):
     switching point), and a joint-speed limit that binds near s = 0.25.
     """
 
-    def at(self, s):
+    def at(self, s, side="right", third=False):
         s = np.atleast_1d(np.asarray(s, dtype=float))
         n = len(s)
         a2 = np.column_stack([np.cos(np.pi * s / self.L), np.full(n, 0.8)])
@@ -45,14 +47,15 @@ def built(battery):
 def test_built_case_has_the_three_features(built):
     problem, dyn = built
     c = dyn.at(np.linspace(0, 1, 20001))
-    b_tau, ok = torque_b_max(c, problem.limits.tau_max)
+    torque = Torque(problem.limits.tau_max)
+    b_tau, ok = AccelerationRows.of(c, [torque]).b_max()
     assert np.all(ok)
     assert np.any(np.abs(c.a2[:, 0]) < 1e-3)  # zero inertia of joint 1 at s = 0.5
     assert np.isfinite(b_tau[10000]) and b_tau[10000] > 0  # a2_1 = 0 still bounds b there
     curves, cc = phase_plane_curves(dyn, 20000)
     b = curves.b
-    b_vel = velocity_b_max(cc, problem.limits.qd_max)
-    b_tau_pp, _ = torque_b_max(cc, problem.limits.tau_max)
+    b_vel = speed_b_max(cc, JointSpeed(problem.limits.qd_max))
+    b_tau_pp, _ = AccelerationRows.of(cc, [torque]).b_max()
     on_vel = np.abs(b / b_vel - 1) < 1e-9
     assert np.any(on_vel[(curves.s > 0.2) & (curves.s < 0.3)])  # rides the speed limit
     # around the zero-inertia point the profile touches the torque MPVC and switches

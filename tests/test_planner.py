@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from diamond_ocp.io import read_trajectory, write_outputs
-from diamond_ocp.solvers import solve
+from diamond_ocp.plan import solve
 
 from .conftest import variants
 

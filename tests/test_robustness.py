@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from diamond_ocp import (ConfigError, DiamondError, InfeasibleError, PathError, SolverError,
                          Status)
 from diamond_ocp.cli import main
-from diamond_ocp.solvers import solve
+from diamond_ocp.plan import solve
 
 from .test_cli import write_config
 

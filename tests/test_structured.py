@@ -1,12 +1,26 @@
 """The Jacobians and Lagrangian Hessians assembled from per-interval blocks
-(diamond_ocp/structured.py) against CasADi's own differentiation of the same NLP."""
+(diamond_ocp/nlp/structured.py) against CasADi's own differentiation of the same NLP."""
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from diamond_ocp.jerk_transcription import build_jerk_nlp
-from diamond_ocp.transcription import build_nlp
+from diamond_ocp import limits as L
+from diamond_ocp.nlp.convex import ConvexNLP
+from diamond_ocp.nlp.jerk import JerkNLP
+from diamond_ocp.nlp.rows import shapes
+
+BASE = (L.Torque(20.0), L.JointSpeed(6.0))
+CARTESIAN = (L.PlatformSpeed(2.0), L.PlatformAcceleration(30.0))
+JERK = (L.PathJerk(1e3),)
+
+
+def build_nlp(N, extra=()):
+    return ConvexNLP(N, shapes(BASE + tuple(extra))).nlp
+
+
+def build_jerk_nlp(N, extra=()):
+    return JerkNLP(N, shapes(BASE + JERK + tuple(extra))).nlp
 
 
 def _reference(nlp):
@@ -20,24 +34,27 @@ def _reference(nlp):
 
 @pytest.mark.parametrize("build", [
     lambda N: build_nlp(N),
+    lambda N: build_nlp(N, CARTESIAN),
     lambda N: build_jerk_nlp(N),
-    lambda N: build_jerk_nlp(N, ("joint_jerk",)),
-    lambda N: build_jerk_nlp(N, ("tau_rate",)),
-    lambda N: build_jerk_nlp(N, ("joint_jerk", "tau_rate")),
-], ids=["convex", "jerk", "jerk+joint_jerk", "jerk+tau_rate", "jerk+both"])
+    lambda N: build_jerk_nlp(N, CARTESIAN),
+    lambda N: build_jerk_nlp(N, (L.JointJerk(50.0),)),
+    lambda N: build_jerk_nlp(N, (L.TorqueRate(500.0),)),
+    lambda N: build_jerk_nlp(N, (L.JointJerk(50.0), L.TorqueRate(500.0))),
+], ids=["convex", "convex+cartesian", "jerk", "jerk+cartesian", "jerk+joint_jerk",
+        "jerk+tau_rate", "jerk+both"])
 def test_assembled_derivatives_equal_casadi_ad(build):
     """At random points (x > 0 keeps the objective's 1/(c + c') finite), the same
     sparsity and values to rounding (1e-13 of the largest entry)."""
-    nlp = build(12)
-    jac_ref, hess_ref = _reference(nlp.nlp)
+    problem, derivatives = build(12).ipopt_problem
+    jac_ref, hess_ref = _reference(problem)
     rng = np.random.default_rng(3)
-    x = rng.uniform(0.1, 1.0, nlp.nlp["x"].shape[0])
-    p = rng.uniform(-1.0, 1.0, nlp.nlp["p"].shape[0])
-    lam = rng.uniform(-1.0, 1.0, nlp.nlp["g"].shape[0])
+    x = rng.uniform(0.1, 1.0, problem["x"].shape[0])
+    p = rng.uniform(-1.0, 1.0, problem["p"].shape[0])
+    lam = rng.uniform(-1.0, 1.0, problem["g"].shape[0])
     g_ref, J_ref = jac_ref(x, p)
-    g, J = nlp.derivatives["jac_g"](x, p)
+    g, J = derivatives["jac_g"](x, p)
     H_ref = hess_ref(x, p, 0.7, lam)
-    H = nlp.derivatives["hess_lag"](x, p, 0.7, lam)
+    H = derivatives["hess_lag"](x, p, 0.7, lam)
     assert np.array_equal(np.asarray(g), np.asarray(g_ref))
     for A, B in ((J, J_ref), (H, H_ref)):
         assert B.sparsity().is_subset(A.sparsity())  # no structural nonzero left out

@@ -15,7 +15,8 @@ import pytest
 import yaml
 
 from diamond_ocp.cli import main
-from diamond_ocp.sweep import INVALID, RESULTS, load_sweep, read_results, run_sweep, sweep_from_dict
+from diamond_ocp.studies.sweep import (INVALID, RESULTS, load_sweep, read_results, run_sweep,
+                                       sweep_from_dict)
 
 ROOT = Path(__file__).resolve().parents[1]
 BATTERY = ROOT / "configs" / "battery.yaml"
@@ -83,27 +84,28 @@ def test_dask_local_cluster_gives_the_same_rows(serial_rows, tmp_path, battery):
     assert _same(run.rows) == _same(serial_rows)
 
 
-def test_a_worker_builds_its_solver_once_per_N(battery, monkeypatch):
-    """Tasks of the same (method, N) in one process share one built Ipopt solver."""
-    from diamond_ocp import solvers
-    from diamond_ocp.sweep import run_task
+def test_a_worker_builds_its_transcription_once_per_N(battery, monkeypatch):
+    """Tasks of the same (method, N) in one process share one built transcription."""
+    from diamond_ocp import plan
+    from diamond_ocp.nlp import solvers
+    from diamond_ocp.studies.sweep_task import run_task
 
     built = []
-    real = solvers._ipopt
-    monkeypatch.setattr(solvers, "_solver_cache", {})
-    monkeypatch.setattr(solvers, "_ipopt", lambda *a: built.append(a[0]) or real(*a))
+    real = solvers.ConvexNLP
+    monkeypatch.setattr(plan, "_shared", {})
+    monkeypatch.setattr(solvers, "ConvexNLP", lambda N, sh: built.append(N) or real(N, sh))
     base = battery.to_dict()
     rows = [run_task(base, i, {"path.place[0]": x}, "convex", 40)
             for i, x in enumerate((0.12, 0.15, 0.18))]
     assert [r["status"] for r in rows] == ["optimal"] * 3
-    assert built == ["convex"]
+    assert built == [40]
     run_task(base, 3, {"path.place[0]": 0.15}, "convex", 50)
-    assert built == ["convex", "convex"]
+    assert built == [40, 50]
 
 
 def test_unreachable_scheduler_is_an_input_error(tmp_path, capsys, monkeypatch):
     pytest.importorskip("distributed")
-    from diamond_ocp import executors
+    from diamond_ocp.studies import executors
 
     monkeypatch.setattr(executors, "CONNECT_TIMEOUT", "1s")
     out = tmp_path / "out"
@@ -250,7 +252,7 @@ def test_progress_reports_rate_and_eta():
     """Without a terminal the bar writes a line per tenth of the sweep, with rate and ETA."""
     import io
 
-    from diamond_ocp.sweep import Progress
+    from diamond_ocp.studies.progress import Progress
 
     out = io.StringIO()
     bar = Progress(total=20, already=5, stream=out)

@@ -10,10 +10,19 @@ import time
 
 import numpy as np
 
-from .coefficients import PathDynamics
-from .phase_plane_jerk import segment_pieces
-from .profile import ConstantAccelerationProfile, ConstantJerkProfile
-from .result import Result, Status
+from ..coefficients import PathDynamics
+from ..limits import active_limits, measure
+from ..mpvc import mpvc
+from ..planners.phase_plane_jerk import segment_pieces
+from ..profile import ConstantAccelerationProfile, ConstantJerkProfile
+from ..result import Result
+from ..status import Status
+
+PLANE_ORDERS = 2  # the peers keep the limits of order ≤ 2 (the S-curve also its own jerk)
+
+
+def _plane_limits(problem):
+    return tuple(lim for lim in active_limits(problem.limits) if lim.order <= PLANE_ORDERS)
 
 # --- industrial baseline: 7-segment S-curve in s -----------------------------------------
 
@@ -24,16 +33,11 @@ def s_curve(L: float, v: float, a: float, j: float) -> ConstantJerkProfile:
     return ConstantJerkProfile.from_pieces(0.0, 0.0, segment_pieces(L, 0.0, 0.0, v, a, a, j), L)
 
 
-def _feasible(dyn, profile, rate=1000.0, tol=0.0) -> bool:
-    lim = dyn.problem.limits
+def _feasible(dyn, profile, limits, rate=1000.0) -> bool:
+    """Whether a profile keeps every limit at every sample at ``rate`` Hz."""
     t = np.concatenate([np.arange(0, profile.duration, 1 / rate), [profile.duration]])
     s, sd, sdd, _ = profile.sample(t)
-    c = dyn.at(s)
-    if np.max(np.abs(c.torque(sdd, sd**2))) > lim.tau_max * (1 + tol):
-        return False
-    if lim.qd_max is not None and np.max(np.abs(c.q_s) * sd[:, None]) > lim.qd_max * (1 + tol):
-        return False
-    return True
+    return measure(limits, dyn.at(s), sd, sdd).worst_ratio() <= 1.0
 
 
 def solve_s_curve(problem, jerk_max: float | None = None, n_speeds: int = 24,
@@ -44,23 +48,22 @@ def solve_s_curve(problem, jerk_max: float | None = None, n_speeds: int = 24,
     For each of n_speeds candidate speeds up to the lowest MPVC value the largest feasible
     acceleration is found by bisection; the fastest of those S-curves is returned.
     """
-    from .mpvc import mpvc
-
     t0 = time.perf_counter()
     dyn = dyn or PathDynamics(problem)
     lim = problem.limits
+    limits = _plane_limits(problem)
     J = jerk_max or lim.jerk_max or 1e4
-    m = mpvc(dyn.fine, lim.tau_max, lim.qd_max)
+    m = mpvc(dyn.fine, limits)
     v_top = float(np.min(m.sd_max[1:-1]))
     best = None
     for v in np.linspace(v_top / n_speeds, v_top, n_speeds):
         lo, hi = 0.0, 200.0
-        if _feasible(dyn, s_curve(dyn.length, v, hi, J)):
+        if _feasible(dyn, s_curve(dyn.length, v, hi, J), limits):
             lo = hi
         else:
             for _ in range(30):
                 mid = 0.5 * (lo + hi)
-                if mid > 0 and _feasible(dyn, s_curve(dyn.length, v, mid, J)):
+                if mid > 0 and _feasible(dyn, s_curve(dyn.length, v, mid, J), limits):
                     lo = mid
                 else:
                     hi = mid
@@ -74,7 +77,8 @@ def solve_s_curve(problem, jerk_max: float | None = None, n_speeds: int = 24,
     return Result(method="s_curve", N=len(prof.h), status=Status.OPTIMAL,
                   traversal_time=prof.duration, solve_time=time.perf_counter() - t0,
                   profile=prof, dynamics=dyn, message=f"v={v:.4g} m/s, a={a:.4g} m/s^2, j={J:g}",
-                  info={"v": v, "a": a, "j": J})
+                  info={"v": v, "a": a, "j": J},
+                  enforced=tuple(x.name for x in limits) + ("jerk",))
 
 
 # --- toppra with our path and coefficients ----------------------------------------------
@@ -150,4 +154,4 @@ def solve_toppra(problem, N: int, scheme: str = "interpolation",
     prof = ConstantAccelerationProfile.from_nodes(grid, b)
     return Result(method=f"toppra_{scheme}", N=N, status=Status.OPTIMAL,
                   traversal_time=prof.duration, solve_time=solve_time, profile=prof,
-                  dynamics=dyn, message="seidel")
+                  dynamics=dyn, message="seidel", enforced=("torque", "joint_speed"))

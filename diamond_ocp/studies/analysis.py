@@ -9,16 +9,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Problem
-from .result import Result
+from ..config import Problem
+from ..plan import solve
+from ..result import Result
 
 
 def convergence(problem: Problem, method: str, Ns=(25, 50, 100, 200, 400, 800),
                 reference: float | None = None) -> dict[str, np.ndarray]:
     """T and solve time against N; the error against ``reference`` (default: the phase-plane
     optimum at 100·max(N) steps when the problem has no jerk limit, else the largest N)."""
-    from .solvers import solve
-
     Ns = np.asarray(Ns, dtype=int)
     results = [solve(problem, method, int(N)) for N in Ns]
     T = np.array([r.traversal_time for r in results])
@@ -33,8 +32,6 @@ def convergence(problem: Problem, method: str, Ns=(25, 50, 100, 200, 400, 800),
 
 def jerk_sweep(problem: Problem, jerk_values, N: int | None = None) -> dict[str, np.ndarray]:
     """Traversal time of the jerk method for each jerk_max [m/s³], and the convex time."""
-    from .solvers import solve
-
     results = [solve(problem.replace(limits={"jerk_max": float(J)}), "jerk", N)
                for J in jerk_values]
     convex = solve(problem, "convex", N)
@@ -73,8 +70,6 @@ class Cycle:
 def sorting_cycle(problem: Problem, dwell_pick: float = 0.05, dwell_place: float = 0.05,
                   method: str | None = None, N: int | None = None) -> Cycle:
     """Solve both moves of a cycle and the RMS torques over it (dwells [s] at each end)."""
-    from .solvers import solve
-
     loaded = solve(problem, method, N)
     back = problem.replace(robot={"m_payload": 0.0},
                            path={"pick": list(problem.path.place),

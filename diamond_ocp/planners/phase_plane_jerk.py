@@ -30,10 +30,14 @@ import time
 
 import numpy as np
 
-from .coefficients import PathDynamics
-from .phase_plane import STEPS_PER_INTERVAL, phase_plane_curves
-from .profile import ConstantJerkProfile
-from .result import Result, Status
+from ..coefficients import PathDynamics
+from ..errors import InfeasibleError
+from ..limits import active_limits, by_name, measure
+from ..mpvc import check_static
+from ..profile import ConstantJerkProfile
+from ..result import Result, finish
+from ..status import Status
+from .phase_plane import STEPS_PER_INTERVAL, phase_plane_curves, plane_limits
 
 CHECK_RATE = 4000.0   # Hz: sampling of the feasibility check of each segment
 SPEED_BACKOFF = 0.97  # factor on a switching-point speed when no segment plan is feasible
@@ -79,18 +83,15 @@ def segment_pieces(D, v0, v1, v_cap, A_acc, A_dec, J):
     return [(h, j) for h, j in zip(durations, jerks) if h > 0]
 
 
-def _feasible(dyn, s0, v0, pieces, s1) -> bool:
-    lim = dyn.problem.limits
+def _feasible(dyn, limits, s0, v0, pieces, s1) -> bool:
+    """Whether the pieces keep every limit on a CHECK_RATE sampling."""
     prof = ConstantJerkProfile.from_pieces(s0, v0, pieces, s1)
     t = np.linspace(0.0, prof.duration, max(int(prof.duration * CHECK_RATE), 8) + 1)
     ss, sd, sdd, _ = prof.sample(t)
-    c = dyn.at(ss)
-    if np.max(np.abs(c.torque(sdd, sd**2))) > lim.tau_max:
-        return False
-    return lim.qd_max is None or np.max(np.abs(c.q_s) * sd[:, None]) <= lim.qd_max
+    return measure(limits, dyn.at(ss), sd, sdd).worst_ratio() <= 1.0
 
 
-def _plan_segment(dyn, s0, s1, v0, v1, v_cap, J):
+def _plan_segment(dyn, limits, s0, s1, v0, v1, v_cap, J):
     """The fastest feasible pieces for one segment, or None."""
     D = s1 - s0
 
@@ -98,7 +99,7 @@ def _plan_segment(dyn, s0, s1, v0, v1, v_cap, J):
         pieces = segment_pieces(D, v0, v1, v_cap, A_acc, A_dec, J)
         if pieces is None:
             return None
-        if _feasible(dyn, s0, v0, pieces, s1):
+        if _feasible(dyn, limits, s0, v0, pieces, s1):
             return pieces
         # lower the peak speed until feasible (or down to the boundary speeds)
         lo, hi = max(v0, v1), _peak(pieces, v0)
@@ -106,7 +107,7 @@ def _plan_segment(dyn, s0, s1, v0, v1, v_cap, J):
         for _ in range(30):
             mid = 0.5 * (lo + hi)
             p = segment_pieces(D, v0, v1, mid, A_acc, A_dec, J)
-            if p is not None and _feasible(dyn, s0, v0, p, s1):
+            if p is not None and _feasible(dyn, limits, s0, v0, p, s1):
                 found, lo = p, mid
             else:
                 hi = mid
@@ -146,14 +147,13 @@ def switching_points(s, b):
 
 
 def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> Result:
-    from .errors import InfeasibleError
-    from .mpvc import check_static
-
+    """The jerk-limited S-curve plan between the switching points (module docstring)."""
     t0 = time.perf_counter()
     dyn = dyn or PathDynamics(problem)
-    check_static(dyn)
-    J = problem.limits.jerk_max
-    curves, _ = phase_plane_curves(dyn, STEPS_PER_INTERVAL * N)
+    limits = plane_limits(problem)
+    check_static(dyn, limits)
+    J = by_name(active_limits(problem.limits), "jerk").bound
+    curves, _ = phase_plane_curves(dyn, STEPS_PER_INTERVAL * N, limits)
     s_f, b = curves.s, curves.b
     idx = switching_points(s_f, b)
     s_sw = np.concatenate([[0.0], s_f[idx], [dyn.length]])
@@ -172,7 +172,7 @@ def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> 
         plans = []
         for k in range(len(s_sw) - 1):
             cap = max(seg_cap[k], v_sw[k], v_sw[k + 1])
-            p = _plan_segment(dyn, s_sw[k], s_sw[k + 1], v_sw[k], v_sw[k + 1], cap, J)
+            p = _plan_segment(dyn, limits, s_sw[k], s_sw[k + 1], v_sw[k], v_sw[k + 1], cap, J)
             if p is None:
                 # lower the faster interior end of the segment and start again
                 ends = [i for i in (k, k + 1) if 0 < i < len(s_sw) - 1]
@@ -196,9 +196,8 @@ def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> 
     v[-1] = a[-1] = 0.0
     prof = ConstantJerkProfile(s=np.concatenate([parts[0].s] + [q.s[1:] for q in parts[1:]]),
                                v=v, a=a, h=np.concatenate([q.h for q in parts]))
-    return Result(method="phase_plane", N=N, status=Status.OPTIMAL,
-                  traversal_time=prof.duration, solve_time=time.perf_counter() - t0,
-                  profile=prof, dynamics=dyn,
+    return finish("phase_plane", N, Status.OPTIMAL, prof, dyn, t0,
                   message=f"jerk-limited S-curves between {len(s_sw)} switching points",
-                  info={"switches": s_sw.tolist(), "switch_speeds": v_sw.tolist(),
-                        "curves": curves, "jerk_limited": True})
+                  iterations=0, enforced=[lim.name for lim in limits] + ["jerk"],
+                  switches=s_sw.tolist(), switch_speeds=v_sw.tolist(), curves=curves,
+                  jerk_limited=True)

@@ -1,6 +1,7 @@
-"""Where the tasks of a sweep run: in this process, in local worker processes, or on a Dask
-distributed cluster. Each executor yields the rows of sweep.run_task as tasks finish, in any
-order; the rows are the same whichever executor computed them.
+"""Where tasks run: in this process, in local worker processes, or on a Dask distributed
+cluster. Each executor calls ``fn(*task)`` for every task (a tuple of arguments) and yields
+the results as tasks finish, in any order; ``crashed(task, why)`` makes the result of a task
+whose worker died every time it was tried. Nothing here knows what a task is.
 
 - serial: this process (``--workers 1``).
 - local processes (default, one per core): concurrent.futures with the "spawn" start method
@@ -12,8 +13,8 @@ order; the rows are the same whichever executor computed them.
   ``dask.distributed`` scheduler; Dask itself reschedules the tasks of a lost worker and
   gives up after its ``allowed-failures`` (a row with status "crashed").
 
-Workers are long-lived, so each builds its solver for a given (method, N) once, at its first
-task, and reuses it (the cache in solvers.py lives in the worker process).
+Workers are long-lived, so what a task builds once per process (a sweep task's solver) is
+built at a worker's first task and reused.
 """
 
 from __future__ import annotations
@@ -22,8 +23,7 @@ import signal
 from collections import deque
 from typing import Iterable, Iterator
 
-from .errors import ConfigError, DiamondError
-from .sweep import CRASHED, blank_row, run_task
+from ..errors import ConfigError, DiamondError
 
 MAX_ATTEMPTS = 2          # tries of a task whose worker died before it is a "crashed" row
 IN_FLIGHT_PER_WORKER = 4  # tasks queued per worker: keeps workers busy, memory bounded
@@ -34,27 +34,23 @@ class SweepError(DiamondError):
     """The sweep cannot run at all (its workers cannot start); exit status 1."""
 
 
-def _crashed_row(index, values, method, N, why):
-    return blank_row(index, values, method, N, status=CRASHED, message=why)
-
-
-def run_serial(base, tasks: Iterable, method, N) -> Iterator[dict]:
-    for index, values in tasks:
-        yield run_task(base, index, values, method, N)
+def run_serial(fn, tasks: Iterable) -> Iterator:
+    for task in tasks:
+        yield fn(*task)
 
 
 def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def run_processes(base, tasks: Iterable, method, N, workers: int) -> Iterator[dict]:
+def run_processes(fn, tasks: Iterable, workers: int, crashed) -> Iterator:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     ctx = mp.get_context("spawn")
-    pending = deque(tasks)
-    attempts: dict[int, int] = {}
+    pending = deque(enumerate(tasks))
+    attempts: dict[int, int] = {}  # by position in the task list
 
     def new_pool():
         return ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
@@ -66,12 +62,12 @@ def run_processes(base, tasks: Iterable, method, N, workers: int) -> Iterator[di
     try:
         while pending or running:
             while pending and len(running) < IN_FLIGHT_PER_WORKER * workers:
-                index, values = pending.popleft()
-                running[pool.submit(run_task, base, index, values, method, N)] = (index, values)
+                index, task = pending.popleft()
+                running[pool.submit(fn, *task)] = (index, task)
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             broken = False
             for fut in done:
-                index, values = running.pop(fut)
+                index, task = running.pop(fut)
                 try:
                     row = fut.result()
                 except BrokenProcessPool as exc:
@@ -84,18 +80,17 @@ def run_processes(base, tasks: Iterable, method, N, workers: int) -> Iterator[di
                     broken = True
                     attempts[index] = attempts.get(index, 0) + 1
                     if attempts[index] >= MAX_ATTEMPTS:
-                        yield _crashed_row(index, values, method, N,
-                                           f"the worker process died {attempts[index]} times "
-                                           "while this task was queued or running")
+                        yield crashed(task, f"the worker process died {attempts[index]} "
+                                      "times while this task was queued or running")
                     else:
-                        pending.appendleft((index, values))
+                        pending.appendleft((index, task))
                 else:
                     finished += 1
                     yield row
             if broken:  # every other queued task of the dead pool is lost as well
-                for fut, (index, values) in running.items():
+                for fut, (index, task) in running.items():
                     fut.cancel()
-                    pending.appendleft((index, values))
+                    pending.appendleft((index, task))
                 running.clear()
                 pool.shutdown(wait=False, cancel_futures=True)
                 pool = new_pool()
@@ -120,7 +115,7 @@ def connect(address: str):
                           f"({exc})") from None
 
 
-def run_dask(base, tasks: Iterable, method, N, client) -> Iterator[dict]:
+def run_dask(fn, tasks: Iterable, client, crashed) -> Iterator:
     from distributed import as_completed
 
     pending = deque(tasks)
@@ -128,25 +123,24 @@ def run_dask(base, tasks: Iterable, method, N, client) -> Iterator[dict]:
     limit = IN_FLIGHT_PER_WORKER * n_workers
     running: dict = {}
 
-    def submit(index, values):
-        fut = client.submit(run_task, base, index, values, method, N, pure=False)
-        running[fut.key] = (fut, index, values)
+    def submit(task):
+        fut = client.submit(fn, *task, pure=False)
+        running[fut.key] = (fut, task)
         return fut
 
-    queue = as_completed([submit(*pending.popleft()) for _ in range(min(limit, len(pending)))])
+    queue = as_completed([submit(pending.popleft()) for _ in range(min(limit, len(pending)))])
     try:
         for fut in queue:
-            _, index, values = running.pop(fut.key)
+            _, task = running.pop(fut.key)
             if fut.status == "error":
                 exc = fut.exception()
-                yield _crashed_row(index, values, method, N,
-                                   f"Dask gave up on the task: {type(exc).__name__}: {exc}")
+                yield crashed(task, f"Dask gave up on the task: {type(exc).__name__}: {exc}")
             else:
                 yield fut.result()
             fut.release()
             if pending:
-                queue.add(submit(*pending.popleft()))
+                queue.add(submit(pending.popleft()))
     finally:
         queue.clear()
         if running:
-            client.cancel([f for f, _, _ in running.values()])
+            client.cancel([f for f, _ in running.values()])

@@ -1,0 +1,267 @@
+"""Limits as objects: each limit gives its rows in one canonical form on the path and knows
+how to measure itself on a sampled trajectory. Plain numpy; knows nothing about solvers.
+
+Every limit is a magnitude limit on m rows, each a vector of dimension d (d = 1: a scalar
+row, |value| ≤ bound; d > 1: its Euclidean norm, ‖value‖ ≤ bound). A row's value is a sum of
+coefficient arrays (functions of s, from the model along the path) times monomials of the
+path state, and the highest time derivative of s in it is the limit's order:
+
+    order 1 (speed level):        value = g(s) ṡ
+    order 2 (acceleration level): value = a(s) s̈ + b(s) ṡ² + c(s)               (eq. 4 form)
+    order 3 (jerk level):         value = α(s) s⃛ + β(s) ṡ s̈ + γ(s) ṡ³ + δ(s) ṡ
+
+``coefficients(c)`` returns the arrays by monomial name ("sd", "sdd", "sd2", "one", "sddd",
+"sd_sdd", "sd3"), each (n, m, d), from a ``coefficients.Coefficients`` of n path points.
+The coefficients are linear in the fields of ``c`` (f, f_s, …, q_s, …, a2, …), so their
+s-derivatives are the same formula applied to ``c.derivative()`` (what the jerk
+transcription's Taylor expansion and the profile checks use).
+
+A new limit is a subclass here with its config key in config.py; the transcriptions, the
+maximum path velocity curve, the phase plane, the checks, the Result, the CLI and the plots
+loop over ``active_limits(problem.limits)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+MONOMIALS = {1: ("sd",), 2: ("sdd", "sd2", "one"), 3: ("sddd", "sd_sdd", "sd3", "sd")}
+
+
+def monomial(name: str, sd, sdd, sddd):
+    """The monomial ``name`` of the path state (ṡ, s̈, s⃛) (arrays broadcast)."""
+    if name == "one":
+        return np.ones_like(np.asarray(sd, dtype=float))
+    return {"sd": lambda: sd, "sdd": lambda: sdd, "sd2": lambda: sd * sd,
+            "sddd": lambda: sddd, "sd_sdd": lambda: sd * sdd,
+            "sd3": lambda: sd * sd * sd}[name]()
+
+
+@dataclass(frozen=True)
+class Limit:
+    """A limit ‖value_j‖ ≤ bound on the rows j of one kind (see the module docstring).
+
+    bound: the configured value in ``unit``, or None for a limit that is only measured.
+    """
+
+    bound: float | None = None
+
+    name: ClassVar[str]           # short name, used for rows and in messages
+    key: ClassVar[str]            # the config key in the limits section
+    unit: ClassVar[str]
+    order: ClassVar[int]
+    labels: ClassVar[tuple]       # one per row: the names of active_constraints (may repeat)
+    dim: ClassVar[int] = 1
+    summary: ClassVar[str]        # summary.json reports peak_<summary> and peak_<summary>_ratio
+    quantity: ClassVar[str]       # what the value is, for the CLI and the plots
+    # True where the value is constant on an interval of constant path jerk (a row per
+    # interval suffices in the jerk transcription)
+    piecewise_constant: ClassVar[bool] = False
+
+    @property
+    def m(self) -> int:
+        return len(self.labels)
+
+    def coefficients(self, c) -> dict[str, np.ndarray]:
+        """Coefficient arrays by monomial, each (n, m, d), at the points of ``c``."""
+        raise NotImplementedError
+
+    def values(self, c, sd, sdd, sddd=None) -> np.ndarray:
+        """|value| (d = 1) or ‖value‖ of every row at the points of c, (n, m), for the path
+        state ṡ, s̈, s⃛ there (each (n,))."""
+        sd, sdd = np.asarray(sd, float), np.asarray(sdd, float)
+        sddd = np.zeros_like(sd) if sddd is None else np.asarray(sddd, float)
+        total = 0.0
+        for name, coef in self.coefficients(c).items():
+            total = total + coef * monomial(name, sd, sdd, sddd)[:, None, None]
+        return np.sqrt(np.sum(np.square(total), axis=2))
+
+    def __str__(self) -> str:
+        return f"limits.{self.key}"
+
+
+def _col(x):
+    """(n, 2) per-joint array -> (n, 2, 1): two scalar rows."""
+    return np.asarray(x)[:, :, None]
+
+
+def _vec(x):
+    """(n, 2) platform vector -> (n, 1, 2): one row of dimension 2."""
+    return np.asarray(x)[:, None, :]
+
+
+class Torque(Limit):
+    """|τ_i| ≤ tau_max, τ = a2 s̈ + a1 ṡ² + a0 (paper eqs. 4–5)."""
+
+    name, key, unit, order = "torque", "tau_max", "N m", 2
+    labels = ("tau1", "tau2")
+    summary, quantity = "torque", "joint torque |τ|"
+
+    def coefficients(self, c):
+        return {"sdd": _col(c.a2), "sd2": _col(c.a1), "one": _col(c.a0)}
+
+
+class JointSpeed(Limit):
+    """|θ̇_i| ≤ qd_max, θ̇ = q' ṡ (paper eq. 11)."""
+
+    name, key, unit, order = "joint_speed", "qd_max", "rad/s", 1
+    labels = ("qd1", "qd2")
+    summary, quantity = "velocity", "joint speed |θ̇|"
+
+    def coefficients(self, c):
+        return {"sd": _col(c.q_s)}
+
+
+class PlatformSpeed(Limit):
+    """‖ṙ‖ ≤ speed_max, ṙ = f' ṡ: the platform's speed (Euclidean norm)."""
+
+    name, key, unit, order, dim = "speed", "speed_max", "m/s", 1, 2
+    labels = ("speed",)
+    summary, quantity = "speed", "platform speed ‖v‖"
+
+    def coefficients(self, c):
+        return {"sd": _vec(c.f_s)}
+
+
+class PlatformAcceleration(Limit):
+    """‖r̈‖ ≤ accel_max, r̈ = f' s̈ + f'' ṡ²: the platform's acceleration (Euclidean norm,
+    gravity not included), e.g. what a vacuum gripper holds a cell against."""
+
+    name, key, unit, order, dim = "acceleration", "accel_max", "m/s²", 2, 2
+    labels = ("accel",)
+    summary, quantity = "acceleration", "platform acceleration ‖a‖"
+
+    def coefficients(self, c):
+        return {"sdd": _vec(c.f_s), "sd2": _vec(c.f_ss)}
+
+
+class PathJerk(Limit):
+    """|s⃛| ≤ jerk_max (the paper's path jerk)."""
+
+    name, key, unit, order = "jerk", "jerk_max", "m/s³", 3
+    labels = ("jerk",)
+    summary, quantity = "jerk", "path jerk |s⃛|"
+    piecewise_constant = True
+
+    def coefficients(self, c):
+        return {"sddd": np.ones((len(c.s), 1, 1))}
+
+
+class JointJerk(Limit):
+    """|θ⃛_i| ≤ joint_jerk_max, θ⃛ = q' s⃛ + 3 q'' ṡ s̈ + q''' ṡ³."""
+
+    name, key, unit, order = "joint_jerk", "joint_jerk_max", "rad/s³", 3
+    labels = ("joint_jerk", "joint_jerk")
+    summary, quantity = "joint_jerk", "joint jerk |θ⃛|"
+
+    def coefficients(self, c):
+        return {"sddd": _col(c.q_s), "sd_sdd": _col(3 * c.q_ss), "sd3": _col(c.q_sss)}
+
+
+class TorqueRate(Limit):
+    """|τ̇_i| ≤ tau_rate_max, τ̇ = a2 s⃛ + (a2' + 2 a1) ṡ s̈ + a1' ṡ³ + a0' ṡ."""
+
+    name, key, unit, order = "torque_rate", "tau_rate_max", "N m/s", 3
+    labels = ("tau_rate", "tau_rate")
+    summary, quantity = "torque_rate", "torque rate |τ̇|"
+
+    def coefficients(self, c):
+        return {"sddd": _col(c.a2), "sd_sdd": _col(c.a2_s + 2 * c.a1), "sd3": _col(c.a1_s),
+                "sd": _col(c.a0_s)}
+
+
+# Every kind of limit, in the order of the CLI lines and the summary.
+KINDS: tuple[type[Limit], ...] = (Torque, JointSpeed, PlatformSpeed, PlatformAcceleration,
+                                  PathJerk, JointJerk, TorqueRate)
+
+
+def active_limits(limits) -> tuple[Limit, ...]:
+    """The limits a config sets (config.Limits), as objects."""
+    return tuple(kind(getattr(limits, kind.key)) for kind in KINDS
+                 if getattr(limits, kind.key, None) is not None)
+
+
+def every_limit(limits) -> tuple[Limit, ...]:
+    """Every kind, with the configured bound or None (measured only)."""
+    return tuple(kind(getattr(limits, kind.key, None)) for kind in KINDS)
+
+
+def by_name(limits, name: str) -> Limit | None:
+    return next((lim for lim in limits if lim.name == name), None)
+
+
+# --- measuring a profile ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Check:
+    """Limit values on a sampled profile.
+
+    t, s: (n,) sample times [s] and path parameters [m]; interval: (n,) the grid interval
+    of each sample (−1 where not known); values: per limit name its (n, m) magnitudes in
+    the limit's unit; limits: the limits measured.
+    """
+
+    t: np.ndarray
+    s: np.ndarray
+    interval: np.ndarray
+    values: dict
+    limits: tuple
+
+    def ratio(self, limit: Limit) -> np.ndarray:
+        """(n, m) value / bound (NaN without a bound)."""
+        v = self.values[limit.name]
+        return v / limit.bound if limit.bound else np.full(v.shape, np.nan)
+
+    def peak(self, limit: Limit) -> float:
+        v = self.values[limit.name]
+        return float(np.max(v)) if v.size else 0.0
+
+    def peak_ratio(self, limit: Limit) -> float | None:
+        return self.peak(limit) / limit.bound if limit.bound else None
+
+    def worst_ratio(self) -> float:
+        """The largest value/bound over every bounded limit (0 without any)."""
+        out = [float(np.max(self.ratio(lim))) for lim in self.limits if lim.bound]
+        return max(out, default=0.0)
+
+    def per_interval(self, limit: Limit, n_intervals: int) -> np.ndarray:
+        """Largest value/bound per grid interval and row, (n_intervals, m); 0 where no
+        sample fell into an interval."""
+        out = np.zeros((n_intervals, limit.m))
+        k = self.interval
+        ok = k >= 0
+        np.maximum.at(out, k[ok], self.ratio(limit)[ok])
+        return out
+
+
+def measure(limits, c, sd, sdd, sddd=None, t=None, interval=None) -> Check:
+    """Every limit's values at the path points of c with the path state there."""
+    n = len(c.s)
+    return Check(t=np.zeros(n) if t is None else np.asarray(t),
+                 s=np.asarray(c.s), interval=(np.full(n, -1) if interval is None
+                                              else np.asarray(interval)),
+                 values={lim.name: lim.values(c, sd, sdd, sddd) for lim in limits},
+                 limits=tuple(limits))
+
+
+def check_profile(limits, dyn, profile, per_interval: int = 8, extra_t=()) -> Check:
+    """Measure a profile at ``per_interval`` points in time inside every interval (the
+    midpoints of equal parts), at every node and at the times ``extra_t`` (e.g. switching
+    points): the check the back-off and the reported peaks use, independent of any export
+    rate. A profile whose s⃛ is impulsive (constant s̈ per step) is measured with s⃛ = 0."""
+    tn = profile.t
+    dt = np.diff(tn)
+    frac = (np.arange(per_interval) + 0.5) / per_interval
+    inner = (tn[:-1, None] + dt[:, None] * frac).ravel()
+    k_inner = np.repeat(np.arange(len(dt)), per_interval)
+    extra_t = np.asarray(extra_t, dtype=float)
+    t = np.clip(np.concatenate([inner, tn, extra_t]), 0.0, profile.duration)
+    k_extra = np.clip(np.searchsorted(tn, extra_t, side="right") - 1, 0, len(dt) - 1)
+    k = np.concatenate([k_inner, np.minimum(np.arange(len(tn)), len(dt) - 1), k_extra])
+    s, sd, sdd, sddd = profile.sample(t)
+    third = any(lim.order == 3 for lim in limits)
+    c = dyn.at(s, third=third)
+    return measure(limits, c, sd, sdd, sddd, t=t, interval=k)

@@ -1,0 +1,121 @@
+"""The limits' canonical rows as parameters and expressions of the transcriptions' blocks.
+
+A limit enters a block through the coefficient arrays of its monomials at the block's
+evaluation points (numbers, in the parameter vector) and the path state there (symbols): its
+row value is Σ coefficient · monomial, written here once for both transcriptions. A scalar
+row (d = 1) is the value itself, bounded by ±bound; a norm row (d > 1) is ‖value‖², bounded
+by bound² (a convex quadratic for the acceleration level).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from ..coefficients import BASE_FIELDS, THIRD_FIELDS, Coefficients
+from ..limits import MONOMIALS, Limit, monomial
+
+
+@dataclass(frozen=True)
+class Shape:
+    """What a block needs to know of a limit: its kind, order, m rows of dimension d and
+    the monomials it has coefficients for."""
+
+    name: str
+    order: int
+    m: int
+    d: int
+    monomials: tuple
+    piecewise_constant: bool
+
+    @property
+    def width(self) -> int:
+        """Parameters per evaluation point: m·d per monomial."""
+        return self.m * self.d * len(self.monomials)
+
+
+@lru_cache(maxsize=64)
+def _shape_of(kind: type) -> Shape:
+    zeros = np.zeros((1, 2))
+    probe = Coefficients(np.zeros(1), **{k: zeros for k in BASE_FIELDS + THIRD_FIELDS})
+    co = kind().coefficients(probe)
+    monos = tuple(m for m in MONOMIALS[kind.order] if m in co)
+    _, m, d = co[monos[0]].shape
+    return Shape(kind.name, kind.order, m, d, monos, kind.piecewise_constant)
+
+
+def shape(limit: Limit) -> Shape:
+    return _shape_of(type(limit))
+
+
+def shapes(limits) -> tuple:
+    return tuple(shape(lim) for lim in limits)
+
+
+def columns(limit: Limit, c: Coefficients, derivative: bool = False) -> np.ndarray:
+    """The limit's coefficient parameters at the n points of c, (n, width): monomial-major,
+    then row, then component (the order ``value`` reads them); derivative: their
+    s-derivatives instead."""
+    co = limit.coefficients(c.derivative() if derivative else c)
+    sh = shape(limit)
+    n = len(c.s)
+    return np.concatenate([np.broadcast_to(co[m], (n, sh.m, sh.d)).reshape(n, -1)
+                           for m in sh.monomials], axis=1)
+
+
+def value(sh: Shape, q, sd, sdd=0.0, sddd=0.0, slope=None, u=0.0):
+    """The limit's row values (m·d entries, row-major) as SX from its parameters q (width
+    entries) at the path state (ṡ, s̈, s⃛); with ``slope`` (width entries, the coefficients'
+    s-derivatives) the coefficients are q + slope·u (first-order Taylor expansion)."""
+    k = sh.m * sh.d
+    out = 0
+    for i, name in enumerate(sh.monomials):
+        coef = q[i * k: (i + 1) * k]
+        if slope is not None:
+            coef = coef + slope[i * k: (i + 1) * k] * u
+        out = out + (coef if name == "one" else coef * monomial(name, sd, sdd, sddd))
+    return out
+
+
+def value_b(sh: Shape, q, b, a):
+    """An acceleration-level value (m·d entries) in terms of b = ṡ² and a = s̈:
+    Σ coefficient · (s̈, ṡ², 1)."""
+    k = sh.m * sh.d
+    out = 0
+    for i, name in enumerate(sh.monomials):
+        out = out + q[i * k: (i + 1) * k] * {"sdd": a, "sd2": b, "one": 1}[name]
+    return out
+
+
+def constraint_rows(sh: Shape, values):
+    """The NLP rows of the values (m·d entries): the values (d = 1) or each row's squared
+    norm (d > 1)."""
+    if sh.d == 1:
+        return [values[j] for j in range(sh.m)]
+    return [ca.sumsqr(values[j * sh.d: (j + 1) * sh.d]) for j in range(sh.m)]
+
+
+def row_bounds(sh: Shape, bound):
+    """(lower, upper) bounds of the NLP rows for a limit bound (array, broadcast): ±bound
+    (d = 1) or (−inf, bound²) (d > 1)."""
+    bound = np.asarray(bound, dtype=float)
+    if sh.d == 1:
+        return -bound, bound
+    return np.full(bound.shape, -np.inf), bound**2
+
+
+class Params:
+    """The parameter vector of an NLP laid out block by block: each block's parameters are
+    a (width, n) matrix stored column-major, i.e. copy by copy."""
+
+    def __init__(self):
+        self.size = 0
+
+    def add(self, width: int, n: int) -> np.ndarray:
+        """Positions (width, n) of a new block's parameters."""
+        idx = self.size + np.arange(width * n).reshape(n, width).T
+        self.size += width * n
+        return idx

@@ -1,0 +1,107 @@
+"""Planning a task: ``solve(problem, method, N)`` and the reusable ``Planner``.
+
+A Planner keeps what it has built (the transcriptions per structure, the solvers with their
+compiled functions) for every task it plans; ``solve`` uses one shared Planner per process
+for the same reason. Nothing of it depends on the robot or the path, so a new pick and
+place point costs only the evaluation and the solve.
+"""
+
+from __future__ import annotations
+
+from .config import Problem, check_method, check_N
+from .errors import ConfigError
+from .nlp.solvers import NLP_SOLVERS, Solvers
+from .result import Result
+
+
+class Planner:
+    """Plans tasks for a problem template (robot, limits, solver settings).
+
+    nlp_solver: "fast" (default: the structure-exploiting solver, Ipopt as its fallback) or
+    "ipopt"; default: the template's solver.nlp_solver.
+
+        planner = Planner(load_config("configs/battery.yaml"))
+        for pick, place in picks:
+            result = planner.plan(pick, place)
+    """
+
+    def __init__(self, problem: Problem | None = None, nlp_solver: str | None = None):
+        self.problem = problem
+        name = nlp_solver or (problem.solver.nlp_solver if problem is not None else "fast")
+        if name not in NLP_SOLVERS:
+            raise ConfigError(f"nlp_solver = {name!r}: unknown (allowed: "
+                              f"{', '.join(NLP_SOLVERS)})")
+        self.solvers = Solvers(name)
+
+    def plan(self, pick=None, place=None, problem: Problem | None = None,
+             method: str | None = None, N: int | None = None) -> Result:
+        """The trajectory from ``pick`` to ``place`` [m] (the template's path otherwise),
+        or of ``problem``; method and N default to the problem's."""
+        problem = problem or self.problem
+        if problem is None:
+            raise ConfigError("Planner.plan: give a problem (no template was given)")
+        changes = {k: [float(v[0]), float(v[1])] for k, v in (("pick", pick), ("place", place))
+                   if v is not None}
+        if changes:
+            problem = problem.replace(path=changes)
+        return self.solve(problem, method, N)
+
+    def solve(self, problem: Problem, method: str | None = None,
+              N: int | None = None) -> Result:
+        """Plan ``problem`` (see solve())."""
+        from .planners.convex import solve_convex
+        from .planners.jerk import solve_jerk
+        from .planners.phase_plane import solve_phase_plane
+        from .planners.phase_plane_jerk import solve_phase_plane_jerk
+
+        method = check_method(method or problem.solver.method, "--method" if method else
+                              "solver.method")
+        N = check_N(N if N is not None else problem.solver.N, "--N" if N is not None else
+                    "solver.N")
+        if method == "convex":
+            return solve_convex(problem, N, solvers=self.solvers)
+        if method == "jerk":
+            if problem.limits.jerk_max is None:
+                raise ConfigError("method 'jerk': needs limits.jerk_max")
+            return solve_jerk(problem, N, solvers=self.solvers)
+        if problem.limits.jerk_max is not None:
+            return solve_phase_plane_jerk(problem, N)
+        return solve_phase_plane(problem, N)
+
+
+_shared: dict = {}
+
+
+def shared_planner(nlp_solver: str = "fast") -> Planner:
+    """The process's Planner for ``solve`` (one per NLP solver)."""
+    if nlp_solver not in _shared:
+        _shared[nlp_solver] = Planner(nlp_solver=nlp_solver)
+    return _shared[nlp_solver]
+
+
+def reset() -> None:
+    """Forget the shared planners and everything cached on the way (model functions, paths,
+    dense coefficients): the next solve builds everything again, as in a fresh process."""
+    from . import coefficients, evaluate, path
+    from .model import generic_model
+
+    _shared.clear()
+    coefficients._fine.cache_clear()
+    evaluate.model_functions.cache_clear()
+    generic_model.cache_clear()
+    path.build_path.cache_clear()
+    path.corner_s1.cache_clear()
+
+
+def solve(problem: Problem, method: str | None = None, N: int | None = None) -> Result:
+    """Plan the time-optimal trajectory of ``problem``.
+
+    method: "convex", "jerk" or "phase_plane" (default: the config's solver.method);
+    "phase_plane" is the jerk-limited variant (planners/phase_plane_jerk.py) when
+    limits.jerk_max is set; N: grid intervals (default: the config's solver.N; the phase
+    plane integrates with 100·N steps).
+    Raises ConfigError (bad method/N), PathError (path outside the workspace),
+    InfeasibleError (no trajectory within the limits) and SolverError (the solver failed;
+    ``exc.result`` holds the failed Result).
+    """
+    return shared_planner(problem.solver.nlp_solver).solve(problem, method, N)

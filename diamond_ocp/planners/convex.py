@@ -1,0 +1,106 @@
+"""The convex planner: grid, starting guess, NLP solve and the back-off that makes the limits
+hold between the grid nodes (docs/reference.md, "Methods").
+
+After a solve the continuous trajectory is checked at BACKOFF_SAMPLES points in time per
+interval; where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that
+limit on that interval are backed off and the NLP is solved again from its solution, at most
+BACKOFF_ROUNDS times. BACKOFF_TOL = 0.2 % keeps a 2.5x margin to the 0.5 % the limits must
+hold to everywhere.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..coefficients import PathDynamics, make_grid
+from ..limits import active_limits, check_profile
+from ..mpvc import check_static, mpvc
+from ..nlp import rows
+from ..nlp.convex import guess_from_nodes
+from ..profile import LinearAccelerationProfile
+from ..result import Result, finish
+
+BACKOFF_SAMPLES = 8
+BACKOFF_TOL = 2e-3
+BACKOFF_ROUNDS = 3
+BACKOFF_GAIN = 1.2     # an acceleration-level bound moves in by this times the excess
+BACKOFF_FLOOR = 0.75   # and never below this share of the limit on one interval
+
+
+def convex_limits(problem):
+    """The limits the convex transcription enforces: every one of order ≤ 2."""
+    return tuple(lim for lim in active_limits(problem.limits) if lim.order <= 2)
+
+
+def initial_b(dyn, grid: np.ndarray, limits) -> np.ndarray:
+    """A cheap starting guess: a fraction of the MPVC, tapered to 0 at both ends."""
+    m = mpvc(dyn.at(grid), limits)
+    b = np.minimum(m.sd_max**2, 1e3)
+    taper = np.sin(np.pi * grid / grid[-1]) ** 2
+    return (0.25 * np.min(b[1:-1]) + 1e-3) * taper
+
+
+def backoff_factors(check, limits, n_intervals: int, factors: dict) -> dict | None:
+    """New bound factors per limit and interval where the check found an excess above
+    BACKOFF_TOL, or None where none did. An acceleration-level bound moves in by
+    BACKOFF_GAIN times the relative excess, a speed-level bound by the excess itself (the
+    speed scales linearly with it)."""
+    out, moved = {}, False
+    for lim in limits:
+        ratio = np.max(check.per_interval(lim, n_intervals), axis=1)
+        f = factors.get(lim.name, np.ones(n_intervals)).copy()
+        over = ratio > 1 + BACKOFF_TOL
+        if np.any(over):
+            moved = True
+            if lim.order == 1:
+                f[over] /= ratio[over] * (1 + 0.5 * BACKOFF_TOL)
+            else:
+                f[over] *= np.maximum(1 - BACKOFF_GAIN * (ratio[over] - 1), BACKOFF_FLOOR)
+        out[lim.name] = f
+    return out if moved else None
+
+
+def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True) -> Result:
+    """Time-optimal trajectory under every limit of order ≤ 2 (convex NLP).
+
+    backoff=False is the solve of a starting guess (for the jerk method): no re-solves to
+    make the limits hold between the nodes, and the looser option set "convex_start"."""
+    from ..nlp.solvers import Solvers
+
+    t0 = time.perf_counter()
+    solvers = solvers or Solvers()
+    dyn = dyn or PathDynamics(problem)
+    limits = convex_limits(problem)
+    check_static(dyn, limits)
+    grid = make_grid(dyn.path, N)
+    nlp = solvers.convex_nlp(N, rows.shapes(limits))
+    nodes = dyn.at(grid)
+    mids = dyn.at(grid[:-1] + 0.5 * np.diff(grid))
+    guess = guess_from_nodes(grid, initial_b(dyn, grid, limits))
+    option_set = "convex" if backoff else "convex_start"
+    factors: dict = {}
+    rounds = 0
+    attempts = []
+    warm = None
+    while True:
+        data = nlp.data(dyn, grid, limits, guess, factors, nodes=nodes, mids=mids)
+        sol, tried = solvers.solve(nlp.nlp, data, option_set, problem.solver.max_iter, warm)
+        attempts += tried
+        b, a, _, _ = nlp.split(sol.x)
+        b = b.copy()
+        b[[0, -1]] = 0.0  # rest to rest (the solver returns its bound to ~1e-17)
+        profile = LinearAccelerationProfile.from_nodes(grid, b, a)
+        if not sol.status.ok or rounds == BACKOFF_ROUNDS or not backoff:
+            break
+        check = check_profile(limits, dyn, profile, BACKOFF_SAMPLES)
+        new = backoff_factors(check, limits, N, factors)
+        if new is None:
+            break
+        factors, guess, warm = new, sol.x, sol
+        rounds += 1
+    return finish("convex", N, sol.status, profile, dyn, t0, message=sol.message,
+                  iterations=sol.iterations, enforced=[lim.name for lim in limits],
+                  nlp_solver=sol.solver, objective=sol.f, backoff_rounds=rounds,
+                  attempts=attempts)

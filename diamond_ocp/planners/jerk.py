@@ -1,0 +1,121 @@
+"""The jerk-limited planner (sequential scheme): the convex problem first, then a grid of N
+intervals equally spaced in the convex solution's time, then the jerk NLP (nlp/jerk.py) on
+it, started from the convex solution sampled at the new nodes and slowed down in time.
+
+The start: the convex solution slowed down START_TIME_SCALE times (ṡ/λ, s̈/λ², s⃛/λ³, the
+dynamic part of the torques /λ²) lies well inside the torque limits and nearly inside the
+jerk limit, so the solver starts from the interior and only speeds it up, instead of first
+pulling a trajectory far outside the jerk limit (where the convex solution is) back in.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..coefficients import PathDynamics
+from ..errors import ConfigError, InfeasibleError, SolverError
+from ..limits import active_limits, by_name
+from ..nlp import rows
+from ..nlp.jerk import CHECK_FRACTIONS
+from ..profile import ConstantJerkProfile
+from ..result import Result, finish
+from .convex import solve_convex
+
+START_TIME_SCALE = 2.0
+JERK_PRIMARY_MAX_ITER = 400  # the first attempt gives way to the fallback options after this
+RAMP_RESOLUTION = 3   # intervals at least in a jerk ramp from (to) rest at the path ends
+RAMP_GROWTH = 1.5     # growth of the interval durations away from the ends
+# Shortest end interval, as a share of the uniform one: a ramp much shorter than the grid
+# resolves costs no time worth resolving (with h = T/(20 N) at N = 200 the unresolved ramp
+# can cost ~h/2 ≈ 3e-5 s), and much shorter intervals beside the uniform ones leave the
+# NLP badly scaled.
+RAMP_FLOOR = 0.05
+
+
+def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
+    """N+1 nodes equally spaced in time along a profile, refined at the ends: (s_k, t_k).
+
+    The jerk transcription resolves time, not length: near rest a grid uniform in s puts
+    tens of milliseconds into one interval. The convex solution's timing is close enough
+    to the jerk-limited one to place the nodes. Where the jerk ramp from (to) rest, of
+    estimated duration ramp_start (ramp_end) [s], is shorter than RAMP_RESOLUTION uniform
+    intervals, the end intervals shrink to ramp/RAMP_RESOLUTION (not below RAMP_FLOOR times
+    the uniform duration) and grow geometrically by RAMP_GROWTH to the uniform duration.
+    The node nearest to each segment joint is moved onto it, so that the jumps of the third
+    path derivative (and of the joint jerk) fall on nodes.
+    """
+    T = profile.duration
+
+    def ramp(duration, h_uniform):
+        steps = []
+        h = max(duration / RAMP_RESOLUTION, RAMP_FLOOR * h_uniform)
+        while h < h_uniform and len(steps) < N // 4:
+            steps.append(h)
+            h *= RAMP_GROWTH
+        return steps
+
+    h_u = T / N
+    head, tail = ramp(ramp_start, h_u), ramp(ramp_end, h_u)
+    n_mid = N - len(head) - len(tail)
+    rest = T - sum(head) - sum(tail)
+    dts = np.concatenate([head, np.full(n_mid, rest / n_mid), tail[::-1]])
+    t = np.concatenate([[0.0], np.cumsum(dts)])
+    t[-1] = T
+    s = profile.sample(t)[0]
+    s[0], s[-1] = profile.s[0], profile.s[-1]
+    s = np.maximum.accumulate(s)
+    if len(joints):
+        dense_t = np.linspace(0.0, T, 40 * N + 1)
+        dense_s = np.maximum.accumulate(profile.sample(dense_t)[0])
+        for sj in joints:
+            k = int(np.argmin(np.abs(s[1:-1] - sj))) + 1
+            if s[k - 1] < sj < s[k + 1]:
+                s[k] = sj
+                t[k] = float(np.interp(sj, dense_s, dense_t))
+    return s, t
+
+
+def solve_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
+    """Time-optimal trajectory under every limit, the path jerk included."""
+    from ..nlp.solvers import Solvers
+
+    t0 = time.perf_counter()
+    limits = active_limits(problem.limits)
+    jerk = by_name(limits, "jerk")
+    if jerk is None:
+        raise ConfigError("method 'jerk': needs limits.jerk_max")
+    solvers = solvers or Solvers()
+    dyn = dyn or PathDynamics(problem)
+    try:
+        convex = solve_convex(problem, N, dyn, solvers, backoff=False)
+    except (InfeasibleError, SolverError) as exc:
+        raise type(exc)(f"jerk: the convex starting solve failed: {exc}",
+                        result=exc.result) from None
+    J = jerk.bound
+    cp = convex.profile
+    grid, t_guess = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J,
+                              joints=dyn.path.joints[1:-1])
+    _, sd, sdd, _ = cp.sample(t_guess)
+    h = np.diff(t_guess)
+    s_check = cp.sample((t_guess[:-1, None] + h[:, None] * np.array(CHECK_FRACTIONS)).ravel())[0]
+    nlp = solvers.jerk_nlp(N, rows.shapes(limits))
+    lam = START_TIME_SCALE
+    data = nlp.data(dyn, grid, limits, (sd / lam) ** 2, sdd / lam**2, h * lam,
+                    s_check.reshape(N, -1))
+    max_iter = problem.solver.max_iter
+    sol, attempts = solvers.solve(nlp.nlp, data, "jerk", min(max_iter, JERK_PRIMARY_MAX_ITER))
+    if not sol.status.ok:
+        sol, more = solvers.solve(nlp.nlp, data, "jerk_fallback", max_iter)
+        attempts += more
+    _, a, c, h = nlp.split(sol.x)
+    c = np.maximum(c, 0.0)
+    c[[0, -1]] = 0.0
+    a = a.copy()
+    a[[0, -1]] = 0.0
+    profile = ConstantJerkProfile(s=grid, v=c, a=a, h=h)
+    return finish("jerk", N, sol.status, profile, dyn, t0, message=sol.message,
+                  iterations=sol.iterations, enforced=[lim.name for lim in limits],
+                  nlp_solver=sol.solver, objective=sol.f, convex_time=convex.traversal_time,
+                  convex_iterations=convex.iterations, attempts=attempts)
