@@ -3,6 +3,8 @@
     python -m diamond_ocp solve CONFIG [--method convex|jerk|phase_plane] [--N INT] [--out DIR]
     python -m diamond_ocp bench CONFIG [--out DIR] [--quick]
     python -m diamond_ocp sweep CONFIG SWEEP.yaml [--out DIR] [--workers N] [--scheduler ADDR]
+    python -m diamond_ocp simulate CONFIG [--method M | --from OUT_DIR] [--rate HZ]
+                                   [--kp KP --kd KD | --bandwidth HZ] [--payload-error F] [--out DIR]
 
 Exit status: 0 success; 1 infeasible task or solver failure; 2 bad input (config or
 arguments); 130 when interrupted (Ctrl-C); sweep: 0 when it ran to the end (failed tasks are
@@ -62,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "cores; 1: in this process)")
     w.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. "
                    "tcp://10.0.0.5:8786 (instead of local processes)")
+    from .simulate import add_parser as add_simulate_parser  # numpy only, no mujoco
+
+    add_simulate_parser(sub)
     return parser
 
 
@@ -190,6 +195,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_bench(args)
         if args.command == "sweep":
             return cmd_sweep(args)
+        if args.command == "simulate":
+            from .simulate import run as run_simulate
+
+            return run_simulate(args)
     except DiamondError as exc:
         print(f"{_PREFIX.get(type(exc), 'error')}: {exc}", file=sys.stderr)
         return exc.exit_status

@@ -12,7 +12,7 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 def test_the_notebooks_exist():
     assert [p.name for p in NOTEBOOKS] == [
         "01_quickstart.ipynb", "02_phase_plane_vs_ocp.ipynb", "03_jerk_limits.ipynb",
-        "04_battery_sorting.ipynb", "05_sweeps.ipynb"]
+        "04_battery_sorting.ipynb", "05_sweeps.ipynb", "06_simulate.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
