@@ -204,11 +204,12 @@ def mpvc(c: Coefficients, limits) -> MPVC:
     return MPVC(s=c.s, sd_accel=np.sqrt(b_acc), sd_speed=speed, static_ok=ok)
 
 
-def check_static(dyn, limits) -> None:
-    """Raise InfeasibleError where the motors cannot hold the robot at rest on the path."""
+def check_static(dyn, limits, c: Coefficients | None = None) -> None:
+    """Raise InfeasibleError where the motors cannot hold the robot at rest on the path:
+    at the points of c (default the dense workspace-check grid)."""
     from .errors import InfeasibleError
 
-    c = dyn.fine
+    c = dyn.fine if c is None else c
     _, ok = AccelerationRows.of(c, limits).b_max()
     if not np.all(ok):
         k = int(np.argmin(ok))

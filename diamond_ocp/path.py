@@ -28,7 +28,7 @@ point ŝ₁ = ∫₀^ŝ₁ |f'(ŝ; ŝ₁)| dŝ is solved to 1e-12 m.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -46,6 +46,12 @@ class Segment:
     s0: float          # m, path parameter at the segment start
     length: float      # m, parameter length
     coeffs: np.ndarray  # (deg+1, 2), m^(1-j)
+
+    @cached_property
+    def derivative_matrix(self) -> np.ndarray:
+        """M (deg+1, 12) with (u^j)_j @ M = r and its first five u-derivatives
+        (_derivative_matrix)."""
+        return _derivative_matrix(self.coeffs, 6)
 
     def eval(self, u: np.ndarray, order: int = 0) -> np.ndarray:
         """d^order r / du^order at u, shape (len(u), 2)."""
@@ -126,6 +132,19 @@ def corner_s1(x1: float, y1: float, second: bool) -> float:
     return 0.5 * (lo + hi)
 
 
+def _derivative_matrix(coeffs: np.ndarray, orders: int) -> np.ndarray:
+    """M with (u^j)_j @ M = (d^k r/du^k)_k, k < orders, for r(u) = Σ_j coeffs[j] u^j."""
+    deg1 = len(coeffs)
+    M = np.zeros((deg1, orders, 2))
+    for k in range(orders):
+        for j in range(k, deg1):
+            fac = 1.0
+            for i in range(k):
+                fac *= j - i
+            M[j - k, k] = fac * coeffs[j]
+    return M.reshape(deg1, orders * 2)
+
+
 @dataclass(frozen=True)
 class Path:
     """The concatenated path r = f(s), s ∈ [0, length]."""
@@ -171,13 +190,13 @@ class Path:
             if len(m) == 0:
                 continue
             u = s[m] - seg.s0
-            powers = u[:, None] ** np.arange(len(seg.coeffs))  # (n, deg+1)
-            for order in range(orders):
-                c = seg.coeffs[order:]
-                fac = np.ones(len(c))
-                for k in range(order):
-                    fac *= np.arange(order, len(seg.coeffs)) - k
-                out[m, order] = powers[:, : len(c)] @ (fac[:, None] * c) if len(c) else 0.0
+            M = seg.derivative_matrix[:, : orders * 2]       # (deg+1, orders*2)
+            # Horner's scheme in u (no BLAS call: its threads would spin for small sizes)
+            acc = np.broadcast_to(M[-1], (len(m), M.shape[1])).copy()
+            for row in M[-2::-1]:
+                acc *= u[:, None]
+                acc += row
+            out[m] = acc.reshape(len(m), orders, 2)
         return out
 
     def casadi_function(self):

@@ -165,13 +165,34 @@ class LinearAccelerationProfile(_Timed):
         return s, sd, sdd, kappa * sd
 
 
+NEWTON_STEPS = 8  # Newton steps of the interval time (quadratic convergence from t0)
+
+
 def _interval_time(ds, v0, a0, kappa, iterations: int = 200):
     """Time for the motion ü = a0 + κu, u(0)=0, u̇(0)=v0 to reach u = ds (vectorised).
 
-    Bisection on [0, t_hi]: u is increasing until it reaches ds (the speed there is the
-    larger end speed, > 0), t_hi is doubled until u(t_hi) ≥ ds. A start from rest needs
-    a0 + κ·0 > 0 or, with a0 = 0, κ > 0 (b_k = 0 and b_{k+1} > 0 imply it).
+    Newton's method on u(t) = ds from t0 = 2 ds/(v0 + v1), the exact time where κ = 0,
+    with v1 the exact end speed (u̇² = v0² + 2 a0 u + κ u²): u is increasing with u̇ > 0
+    on the way, so the iteration converges quadratically. Where it has not converged to a
+    few ulp (a start from rest with a tiny acceleration), bisection on [0, t_hi] decides.
+    A start from rest needs a0 + κ·0 > 0 or, with a0 = 0, κ > 0 (b_k = 0 and b_{k+1} > 0
+    imply it).
     """
+    v1 = np.sqrt(np.maximum(v0**2 + 2 * a0 * ds + kappa * ds**2, 0.0))
+    t = 2 * ds / np.maximum(v0 + v1, 1e-300)
+    t = np.where(np.isfinite(t) & (t > 0), t, 1.0)
+    for _ in range(NEWTON_STEPS):
+        u, ud, _, _ = _linear_motion(t, v0, a0, kappa)
+        t = np.where(ud > 0, np.maximum(t - (u - ds) / np.maximum(ud, 1e-300), 0.5 * t), t)
+    u, ud, _, _ = _linear_motion(t, v0, a0, kappa)
+    bad = ~(np.abs(u - ds) <= 8 * np.spacing(ds)) | ~(ud > 0)
+    if np.any(bad):
+        t[bad] = _bisect_time(ds[bad], v0[bad], a0[bad], kappa[bad], iterations)
+    return t
+
+
+def _bisect_time(ds, v0, a0, kappa, iterations):
+    """_interval_time by bisection on [0, t_hi] (t_hi doubled until u(t_hi) ≥ ds)."""
     lo = np.zeros_like(ds)
     hi = 2 * ds / np.maximum(v0 + np.sqrt(np.maximum(v0**2 + 2 * a0 * ds, 0)), 1e-300)
     hi = np.where(np.isfinite(hi) & (hi > 0), hi, 1.0)

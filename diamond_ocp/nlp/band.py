@@ -3,7 +3,8 @@
 The Newton (KKT) matrices of the project's NLPs, ordered stage by stage, are banded: an
 entry (i, j) is nonzero only for |i − j| ≤ m, m ~ 10 for n ~ 1000. Storage: lower band
 rows, ``A[i, t]`` = A(i, i − t) for t = 0 … m (row i, t-th diagonal below), an (n, m + 1)
-float64 C-contiguous array. The factorisation is done without pivoting, which is stable for
+float64 C-contiguous array. The factorisation (1/d on the diagonal of the factored array) is done without pivoting, which
+is stable for
 the quasi-definite matrices an interior-point method builds once its regularisation (δ_w on
 the primal, −δ_c on the dual block) is in place; the number of negative pivots is the
 matrix's number of negative eigenvalues (Sylvester's law of inertia), which the solver
@@ -17,11 +18,12 @@ from functools import lru_cache
 
 import numpy as np
 
-_C = r"""
+C_SOURCE = r"""
 /* A (n x (m+1)) lower band, A[i*(m+1)+t] = A(i, i-t). In place: L (unit lower) below the
-   diagonal, D on it. Returns 0, or 1 + the index of the first pivot with |d| <= tiny
-   (the factorisation stops there). *neg: number of negative pivots. */
-int band_ldl(long long n, long long m, double* A, double tiny, long long* neg)
+   diagonal and 1/d_i on it (products instead of divisions in the loops and the solves).
+   Returns 0, or 1 + the index of the first pivot with |d_i| <= tiny[i] (the factorisation
+   stops there). *neg: number of negative pivots. */
+int band_ldl(long long n, long long m, double* A, const double* tiny, long long* neg)
 {
     long long i, j, k, w = m + 1;
     double work[1024];
@@ -33,24 +35,23 @@ int band_ldl(long long n, long long m, double* A, double tiny, long long* neg)
         double* Ai = A + i * w;
         for (j = j0; j < i; ++j) {
             double s = Ai[i - j];
-            double* Aj = A + j * w;
-            long long k0 = j - m > j0 ? j - m : j0;
-            for (k = k0; k < j; ++k) s -= wk[k - j0] * Aj[j - k];
+            const double* Aj = A + j * w;
+            for (k = j0; k < j; ++k) s -= wk[k - j0] * Aj[j - k];
             wk[j - j0] = s;                      /* L(i,j) d_j */
-            Ai[i - j] = s / Aj[0];               /* L(i,j) */
+            Ai[i - j] = s * Aj[0];               /* L(i,j) = s / d_j */
         }
         {
             double d = Ai[0];
             for (k = j0; k < i; ++k) d -= wk[k - j0] * Ai[i - k];
-            if (!(d > tiny || d < -tiny)) { Ai[0] = d; return (int)(i + 1); }
+            if (!(d > tiny[i] || d < -tiny[i])) { Ai[0] = d; return (int)(i + 1); }
             if (d < 0) ++*neg;
-            Ai[0] = d;
+            Ai[0] = 1.0 / d;
         }
     }
     return 0;
 }
 
-/* Solve (L D L^T) x = b in place, b (n,) */
+/* Solve (L D L^T) x = b in place, b (n,), A factored by band_ldl */
 void band_solve(long long n, long long m, const double* A, double* b)
 {
     long long i, k, w = m + 1;
@@ -61,7 +62,7 @@ void band_solve(long long n, long long m, const double* A, double* b)
         for (k = k0; k < i; ++k) s -= Ai[i - k] * b[k];
         b[i] = s;
     }
-    for (i = 0; i < n; ++i) b[i] /= A[i * w];
+    for (i = 0; i < n; ++i) b[i] *= A[i * w];
     for (i = n - 1; i >= 0; --i) {
         long long k1 = i + m < n - 1 ? i + m : n - 1;
         double s = b[i];
@@ -85,11 +86,43 @@ void band_matvec(long long n, long long m, const double* A, const double* x, dou
     }
 }
 
-/* out[idx[k]] += val[k] for k < nnz (idx >= 0) */
+/* out[idx[k]] += val[k] for k < nnz */
 void scatter_add(long long nnz, const long long* idx, const double* val, double* out)
 {
     long long k;
     for (k = 0; k < nnz; ++k) out[idx[k]] += val[k];
+}
+
+/* Sparse products with the nonzeros (row[k], col[k], val[k]):
+   tmv: y[col] += val * v[row] (y += J^T v);  mv: y[row] += val * u[col] (y += J u) */
+void sp_tmv(long long nnz, const long long* row, const long long* col, const double* val,
+            const double* v, double* y)
+{
+    long long k;
+    for (k = 0; k < nnz; ++k) y[col[k]] += val[k] * v[row[k]];
+}
+
+void sp_mv(long long nnz, const long long* row, const long long* col, const double* val,
+           const double* u, double* y)
+{
+    long long k;
+    for (k = 0; k < nnz; ++k) y[row[k]] += val[k] * u[col[k]];
+}
+
+/* J^T D J of block copies into a band matrix: for copy c and pair t of Jacobian nonzeros
+   (p[t], q[t]) in the same block row r[t]: K[flat[c*npair + t]] += D[c*R + r[t]] *
+   J[c*nnz + p[t]] * J[c*nnz + q[t]] */
+void jdj(long long ncopy, long long npair, const long long* p, const long long* q,
+         const long long* r, long long nnz, long long R, const double* J, const double* D,
+         const long long* flat, double* K)
+{
+    long long c, t;
+    for (c = 0; c < ncopy; ++c) {
+        const double* Jc = J + c * nnz;
+        const double* Dc = D + c * R;
+        const long long* fc = flat + c * npair;
+        for (t = 0; t < npair; ++t) K[fc[t]] += Dc[r[t]] * Jc[p[t]] * Jc[q[t]];
+    }
 }
 """
 
@@ -98,31 +131,69 @@ _L = ctypes.c_longlong
 
 
 class BandKernel:
-    """ldl, solve, matvec and scatter_add on numpy arrays (C, or numpy without a compiler)."""
+    """ldl, solve, matvec and the sparse helpers on numpy arrays, from a compiled library
+    holding C_SOURCE (numpy without a compiler)."""
 
-    def __init__(self):
-        from ..compiled import CompiledLibrary
-
-        lib = CompiledLibrary("diamond_band", [], extra_c=_C, verbose=True)
-        self.compiled = lib.compiled
+    def __init__(self, lib):
+        self.compiled = lib is not None and lib.compiled
         if lib.compiled:
             self._ldl = lib.symbol("band_ldl")
-            self._ldl.argtypes = [_L, _L, _P, ctypes.c_double, ctypes.POINTER(_L)]
+            self._ldl.argtypes = [_L, _L, _P, _P, ctypes.POINTER(_L)]
             self._ldl.restype = ctypes.c_int
             self._solve = lib.symbol("band_solve")
             self._solve.argtypes = [_L, _L, _P, _P]
-            self._mv = lib.symbol("band_matvec")
-            self._mv.argtypes = [_L, _L, _P, _P, _P]
+            self._bmv = lib.symbol("band_matvec")
+            self._bmv.argtypes = [_L, _L, _P, _P, _P]
             self._sc = lib.symbol("scatter_add")
             self._sc.argtypes = [_L, _P, _P, _P]
+            self._tmv = lib.symbol("sp_tmv")
+            self._tmv.argtypes = [_L, _P, _P, _P, _P, _P]
+            self._mv = lib.symbol("sp_mv")
+            self._mv.argtypes = [_L, _P, _P, _P, _P, _P]
+            self._jdj = lib.symbol("jdj")
+            self._jdj.argtypes = [_L, _L, _P, _P, _P, _L, _L, _P, _P, _P, _P]
         self._neg = _L(0)
 
-    def ldl(self, A: np.ndarray, tiny: float) -> tuple[int, int]:
-        """Factor A in place; (status, negative pivots): status 0, or 1 + the index of a
-        zero pivot."""
-        n, w = A.shape
+    def scatter_add(self, idx: np.ndarray, val: np.ndarray, out: np.ndarray) -> None:
+        """out[idx] += val (repeated indices accumulate); idx int64, all contiguous."""
         if self.compiled:
-            st = self._ldl(n, w - 1, A.ctypes.data, tiny, ctypes.byref(self._neg))
+            self._sc(idx.size, idx.ctypes.data, val.ctypes.data, out.ctypes.data)
+        else:
+            np.add.at(out, idx, val)
+
+    def tmv(self, row, col, val, v, y) -> None:
+        """y[col] += val * v[row] (Jᵀ v for the nonzeros (row, col, val))."""
+        if self.compiled:
+            self._tmv(val.size, row.ctypes.data, col.ctypes.data, val.ctypes.data,
+                      v.ctypes.data, y.ctypes.data)
+        else:
+            np.add.at(y, col, val * v[row])
+
+    def mv(self, row, col, val, u, y) -> None:
+        """y[row] += val * u[col] (J u)."""
+        if self.compiled:
+            self._mv(val.size, row.ctypes.data, col.ctypes.data, val.ctypes.data,
+                     u.ctypes.data, y.ctypes.data)
+        else:
+            np.add.at(y, row, val * u[col])
+
+    def jdj(self, p, q, r, J, D, flat, K) -> None:
+        """K[flat[c, t]] += D[c, r[t]] J[c, p[t]] J[c, q[t]] (JᵀDJ of block copies)."""
+        ncopy, nnz = J.shape
+        if self.compiled:
+            self._jdj(ncopy, p.size, p.ctypes.data, q.ctypes.data, r.ctypes.data, nnz,
+                      D.shape[1], J.ctypes.data, D.ctypes.data, flat.ctypes.data,
+                      K.ctypes.data)
+        else:
+            np.add.at(K, flat, D[:, r] * J[:, p] * J[:, q])
+
+    def ldl(self, A: np.ndarray, tiny) -> tuple[int, int]:
+        """Factor A in place; (status, negative pivots): status 0, or 1 + the index of the
+        first pivot d_i with |d_i| ≤ tiny_i (tiny: a number or an (n,) array)."""
+        n, w = A.shape
+        tiny = np.ascontiguousarray(np.broadcast_to(np.asarray(tiny, dtype=float), (n,)))
+        if self.compiled:
+            st = self._ldl(n, w - 1, A.ctypes.data, tiny.ctypes.data, ctypes.byref(self._neg))
             return int(st), int(self._neg.value)
         return _ldl_numpy(A, tiny)
 
@@ -138,8 +209,8 @@ class BandKernel:
         n, w = A.shape
         y = np.empty(n)
         if self.compiled:
-            self._mv(n, w - 1, A.ctypes.data, np.ascontiguousarray(x).ctypes.data,
-                     y.ctypes.data)
+            self._bmv(n, w - 1, A.ctypes.data, np.ascontiguousarray(x).ctypes.data,
+                      y.ctypes.data)
             return y
         y[:] = A[:, 0] * x
         for t in range(1, w):
@@ -150,7 +221,9 @@ class BandKernel:
 
 @lru_cache(maxsize=1)
 def kernel() -> BandKernel:
-    return BandKernel()
+    from .kernel import compiled_library
+
+    return BandKernel(compiled_library())
 
 
 def _ldl_numpy(A, tiny):
@@ -162,15 +235,15 @@ def _ldl_numpy(A, tiny):
         j0 = max(0, i - m)
         wk = np.zeros(i - j0)
         for j in range(j0, i):
-            k0 = max(j - m, j0)
-            s = A[i, i - j] - sum(wk[k - j0] * A[j, j - k] for k in range(k0, j))
+            s = A[i, i - j] - sum(wk[k - j0] * A[j, j - k] for k in range(j0, j))
             wk[j - j0] = s
-            A[i, i - j] = s / A[j, 0]
+            A[i, i - j] = s * A[j, 0]
         d = A[i, 0] - sum(wk[k - j0] * A[i, i - k] for k in range(j0, i))
-        A[i, 0] = d
-        if not abs(d) > tiny:
+        if not abs(d) > tiny[i]:
+            A[i, 0] = d
             return i + 1, neg
         neg += d < 0
+        A[i, 0] = 1.0 / d
     return 0, neg
 
 
@@ -180,7 +253,7 @@ def _solve_numpy(A, b):
     for i in range(n):
         for k in range(max(0, i - m), i):
             b[i] -= A[i, i - k] * b[k]
-    b /= A[:, 0]
+    b *= A[:, 0]
     for i in range(n - 1, -1, -1):
         for k in range(i + 1, min(n - 1, i + m) + 1):
             b[i] -= A[k, k - i] * b[k]

@@ -22,8 +22,8 @@ or a NaN appears, the solve reports failure and the caller falls back to Ipopt.
 
 from __future__ import annotations
 
+import ctypes
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,15 +42,21 @@ KAPPA_MU, THETA_MU = 0.2, 1.5
 S_MAX = 100.0            # error scaling threshold
 GAMMA_THETA, GAMMA_PHI, DELTA, S_THETA, S_PHI, ETA_PHI = 1e-5, 1e-8, 1.0, 1.1, 2.3, 1e-4
 ALPHA_MIN = 1e-12        # smallest step of the line search before it gives up
+MAX_SOC, KAPPA_SOC = 4, 0.99  # second-order corrections per step, and the decrease they need
 DELTA_W_MIN, DELTA_W_FIRST, DELTA_W_MAX = 1e-20, 1e-4, 1e40
 DELTA_C = 1e-8           # dual regularisation where the matrix is singular
-PIVOT_TINY = 1e-300      # an exactly zero pivot
-REFINE_STEPS = 3         # iterative refinement of each Newton solve
+# a pivot below this share of the largest entry of its row is taken as zero: the factors
+# of a nearly singular matrix (without pivoting) are worthless, so the matrix is
+# regularised instead
+PIVOT_REL = 1e-13
+REFINE_STEPS = 3         # iterative refinement of each Newton solve, at most, ...
+REFINE_TOL = 1e-12       # ... until its residual is below this share of the right-hand side
+SLACK_MOVE = 2.2e-16 ** 0.75  # Ipopt's slack_move: a gap kept at least this, relative
 
 # tolerances of each option set (Ipopt's counterparts in ipopt.OPTION_SETS)
 MODES = {
     "convex": {"mehrotra": True, "tol": 1e-11, "acceptable_tol": 1e-8},
-    "convex_start": {"mehrotra": True, "tol": 1e-6, "acceptable_tol": 1e-4},
+    "convex_start": {"mehrotra": True, "tol": 1e-5, "acceptable_tol": 1e-4},
     "jerk": {"mehrotra": False, "tol": 1e-10, "acceptable_tol": 1e-7, "mu_init": 1e-3},
     "jerk_fallback": {"mehrotra": False, "tol": 1e-10, "acceptable_tol": 1e-7,
                       "mu_init": 1e-1},
@@ -68,46 +74,50 @@ class _Blocks:
         self.items = []
         for blk in nlp.blocks:
             d = blk.derivatives
-            fj = lib[d["rows_jac"].name()]
-            fh = lib[d["hess"].name()]
-            fo = lib[d["objective_grad"].name()] if "objective_grad" in d else None
             jr, jc = (np.asarray(v, dtype=np.int64)
                       for v in d["rows_jac"].sparsity_out(1).get_triplet())
             hr, hc = (np.asarray(v, dtype=np.int64)
                       for v in d["hess"].sparsity_out(0).get_triplet())
-            item = {"blk": blk, "fj": fj, "fh": fh, "fo": fo, "jr": jr, "jc": jc,
-                    "hr": hr, "hc": hc, "var": blk.var.T.copy(), "row": blk.row.T.copy(),
-                    "param": blk.param.T.copy()}
-            # global (row, var) of every Jacobian nonzero of every copy: (n, nnz)
-            item["J_row"] = blk.row[jr].T.copy()
-            item["J_var"] = blk.var[jc].T.copy()
-            item["H_i"] = blk.var[hr].T.copy()
-            item["H_j"] = blk.var[hc].T.copy()
-            if fo is not None:
+            it = {"fj": lib[d["rows_jac"].name()], "fh": lib[d["hess"].name()],
+                  "fo": lib[d["objective_grad"].name()] if "objective_grad" in d else None,
+                  "var": blk.var.T.copy(), "row": blk.row.T.copy(),
+                  "param": blk.param.T.copy(), "R": blk.row.shape[0]}
+            # global (row, var) of every Jacobian / Hessian nonzero of every copy: (n, nnz)
+            it["J_row"] = np.ascontiguousarray(blk.row[jr].T)
+            it["J_var"] = np.ascontiguousarray(blk.var[jc].T)
+            it["H_i"], it["H_j"] = blk.var[hr].T.copy(), blk.var[hc].T.copy()
+            # pairs of Jacobian nonzeros in the same block row: the entries of J_I^T D J_I
+            pairs = [(a, b, r) for r in range(it["R"]) for ia, a in
+                     enumerate(np.flatnonzero(jr == r)) for b in np.flatnonzero(jr == r)[ia:]]
+            it["pair_p"], it["pair_q"], it["pair_r"] = (
+                np.array([x[k] for x in pairs], dtype=np.int64) for k in range(3))
+            if it["fo"] is not None:
                 gr, _ = (np.asarray(v, dtype=np.int64)
                          for v in d["objective_grad"].sparsity_out(1).get_triplet())
-                item["G_var"] = blk.var[gr].T.copy()
-            self.items.append(item)
+                it["G_var"] = np.ascontiguousarray(blk.var[gr].T)
+            it["rows_buf"] = np.zeros(it["row"].shape)
+            self.items.append(it)
 
 
 class _KKT:
-    """The reduced Newton matrix of one structure with its row and bound classification:
-    the order of the unknowns, its half bandwidth and the index maps of its assembly."""
+    """The reduced Newton matrix of one structure and row/bound classification: the order
+    of the unknowns (x and the equality multipliers, stage by stage), its half bandwidth
+    and the flat band positions of every entry (a position past the end collects what
+    belongs to nobody: entries of fixed unknowns, of rows that are not equalities)."""
 
     def __init__(self, blocks: _Blocks, eq: np.ndarray, ineq: np.ndarray, fixed: np.ndarray):
         nlp = blocks.nlp
         n_x, n_g = nlp.n_x, nlp.n_g
         self.eq, self.ineq, self.fixed = eq, ineq, fixed
         stage = np.asarray(nlp.stage, dtype=float)
-        # the stage of an equality row: between its unknowns
         lo = np.full(n_g, np.inf)
         hi = np.full(n_g, -np.inf)
-        for it in blocks.items:
+        for it in blocks.items:  # an equality row's multiplier comes after its unknowns
             st = stage[it["J_var"]]
             np.minimum.at(lo, it["J_row"].ravel(), st.ravel())
             np.maximum.at(hi, it["J_row"].ravel(), st.ravel())
         rows_e = np.flatnonzero(eq)
-        keys = np.concatenate([stage, 0.5 * (lo[rows_e] + hi[rows_e])])
+        keys = np.concatenate([stage, hi[rows_e]])
         kind = np.concatenate([np.zeros(n_x), np.ones(len(rows_e))])
         order = np.lexsort((np.arange(len(keys)), kind, keys))
         pos = np.empty(len(keys), dtype=np.int64)
@@ -117,57 +127,50 @@ class _KKT:
         self.pos_e = np.full(n_g, -1, dtype=np.int64)
         self.pos_e[rows_e] = pos[n_x:]
         self.n_eq = len(rows_e)
-        # the pairs of every source of entries, to find the bandwidth and the flat indices
-        parts = []   # (a, b, mask) per source, a/b KKT positions (n_copies, k)
-        for it in blocks.items:
-            parts.append(("H", it, self.pos_x[it["H_i"]], self.pos_x[it["H_j"]],
-                          ~(fixed[it["H_i"]] | fixed[it["H_j"]])))
-            nz = it["var"].shape[1]
-            ia, ib = np.triu_indices(nz)
-            it["pair_a"], it["pair_b"] = ia, ib
-            va, vb = it["var"][:, ia], it["var"][:, ib]
-            has_ineq = ineq[it["row"]].any()
-            mask = ~(fixed[va] | fixed[vb]) & has_ineq
-            parts.append(("JDJ", it, self.pos_x[va], self.pos_x[vb], mask))
-            je = eq[it["J_row"]] & ~fixed[it["J_var"]]
-            parts.append(("JE", it, self.pos_e[it["J_row"]], self.pos_x[it["J_var"]], je))
         m = 0
-        for _, _, a, b, mask in parts:
-            if mask.any():
-                m = max(m, int(np.max(np.abs(a - b)[mask])))
+        pairs = []
+        for it in blocks.items:
+            keep_h = ~(fixed[it["H_i"]] | fixed[it["H_j"]])
+            pa, pb = it["J_var"][:, it["pair_p"]], it["J_var"][:, it["pair_q"]]
+            keep_p = ~(fixed[pa] | fixed[pb]) & ineq[it["row"][:, it["pair_r"]]]
+            keep_e = eq[it["J_row"]] & ~fixed[it["J_var"]]
+            e_pos = np.where(keep_e, self.pos_e[it["J_row"]], 0)
+            srcs = [(self.pos_x[it["H_i"]], self.pos_x[it["H_j"]], keep_h),
+                    (self.pos_x[pa], self.pos_x[pb], keep_p),
+                    (e_pos, self.pos_x[it["J_var"]], keep_e)]
+            for a, b, keep in srcs:
+                if keep.any():
+                    m = max(m, int(np.max(np.abs(a - b)[keep])))
+            pairs.append(srcs)
         self.m = m
         w = m + 1
-        flat, self.sources = [], []
-        for name, it, a, b, mask in parts:
-            hi_, lo_ = np.maximum(a, b), np.minimum(a, b)
-            f = hi_ * w + (hi_ - lo_)
-            flat.append(f[mask])
-            self.sources.append((name, it, mask))
+        self.dump = self.n * w
+        self.flat = []
+        for srcs in pairs:
+            flats = []
+            for a, b, keep in srcs:
+                hi_, lo_ = np.maximum(a, b), np.minimum(a, b)
+                flats.append(np.ascontiguousarray(
+                    np.where(keep, hi_ * w + (hi_ - lo_), self.dump).astype(np.int64)))
+            self.flat.append(flats)
         free = ~fixed
-        self.diag_x = self.pos_x[free] * w
+        self.diag_free = self.pos_x[free] * w
         self.diag_fixed = self.pos_x[fixed] * w
         self.diag_e = self.pos_e[rows_e] * w
-        self.flat = np.concatenate(flat + [self.diag_x, self.diag_fixed, self.diag_e])
-        self.size = self.n * w
 
-    def assemble(self, H, Jd, D, sigma_x, delta_w, delta_c, jac) -> np.ndarray:
-        """The band matrix: H (block Hessian values), Jd (dense block Jacobians), D (block
-        row weights of J_Iᵀ D J_I), sigma_x (n_x,), regularisations, jac (Jacobian values)."""
-        vals = []
-        for (name, it, mask), k in zip(self.sources, range(len(self.sources))):
-            b = k // 3
-            if name == "H":
-                vals.append(H[b][mask])
-            elif name == "JDJ":
-                M = np.einsum("kri,kr,krj->kij", Jd[b], D[b], Jd[b])
-                vals.append(M[:, it["pair_a"], it["pair_b"]][mask])
-            else:
-                vals.append(jac[b][mask])
-        free = ~self.fixed
-        vals += [sigma_x[free] + delta_w, np.ones(self.diag_fixed.size),
-                 np.full(self.diag_e.size, -delta_c)]
-        K = np.bincount(self.flat, weights=np.concatenate(vals), minlength=self.size)
-        return K.reshape(self.n, self.m + 1)
+    def assemble(self, band, items, H, J, D_rows, sig_free, delta_w, delta_c) -> np.ndarray:
+        """The band matrix (n, m+1): block Hessians H, J_Iᵀ D J_I from the Jacobian values J
+        and the row weights D_rows (per block (n, R)), the equality Jacobian, Σ on the
+        diagonal of the free unknowns, the regularisations."""
+        K = np.zeros(self.dump + 1)
+        for it, (fh, fp, fe), Hb, Jb, Db in zip(items, self.flat, H, J, D_rows):
+            band.scatter_add(fh, Hb, K)
+            band.jdj(it["pair_p"], it["pair_q"], it["pair_r"], Jb, Db, fp, K)
+            band.scatter_add(fe, Jb, K)
+        K[self.diag_free] += sig_free + delta_w
+        K[self.diag_fixed] = 1.0
+        K[self.diag_e] -= delta_c
+        return K[:-1].reshape(self.n, self.m + 1)
 
 
 class _Eval:
@@ -175,121 +178,95 @@ class _Eval:
     scaled problem d_f f, d_g g (Ipopt's gradient-based scaling: every function whose
     gradient at the start exceeds SCALING_GRADIENT is scaled down to it)."""
 
-    def __init__(self, blocks: _Blocks, p: np.ndarray):
-        self.blocks = blocks
+    def __init__(self, blocks: _Blocks, p: np.ndarray, band):
+        self.blocks, self.band = blocks, band
         nlp = blocks.nlp
         self.n_x, self.n_g = nlp.n_x, nlp.n_g
         self.q = [np.ascontiguousarray(p[it["param"]]) for it in blocks.items]
-        self.d_f = 1.0
-        self.d_g = np.ones(self.n_g)
-        self._d_blk = [np.ones(it["row"].shape) for it in blocks.items]
-        self._dJ = [np.ones(it["J_row"].shape) for it in blocks.items]
+        self.set_scale(1.0, np.ones(self.n_g))
+
+    def set_scale(self, d_f, d_g):
+        self.d_f, self.d_g = d_f, d_g
+        self._d_blk = [np.ascontiguousarray(d_g[it["row"]]) for it in self.blocks.items]
+        self._dJ = [d_g[it["J_row"]] for it in self.blocks.items]
 
     def set_scaling(self, x):
         """Scale f and every row of g from their gradients at x."""
-        f, g, grad, jac, _, _ = self.all(x, np.zeros(self.n_g), hessian=False)
+        _, _, grad, jac, _ = self.all(x, None)
         gmax = float(np.max(np.abs(grad), initial=0.0))
-        self.d_f = min(1.0, SCALING_GRADIENT / gmax) if gmax > 0 else 1.0
+        d_f = min(1.0, SCALING_GRADIENT / gmax) if gmax > 0 else 1.0
         rmax = np.zeros(self.n_g)
         for it, J in zip(self.blocks.items, jac):
             np.maximum.at(rmax, it["J_row"].ravel(), np.abs(J).ravel())
-        self.d_g = np.where(rmax > SCALING_GRADIENT, SCALING_GRADIENT / np.maximum(rmax, 1e-300),
-                            1.0)
-        self._d_blk = [np.ascontiguousarray(self.d_g[it["row"]]) for it in self.blocks.items]
-        self._dJ = [self.d_g[it["J_row"]] for it in self.blocks.items]
+        d_g = np.where(rmax > SCALING_GRADIENT, SCALING_GRADIENT / np.maximum(rmax, 1e-300),
+                       1.0)
+        self.set_scale(d_f, d_g)
 
     def fg(self, x):
-        f, g = 0.0, np.zeros(self.n_g)
+        f, g = 0.0, np.empty(self.n_g)
         for it, q, d in zip(self.blocks.items, self.q, self._d_blk):
-            z = np.ascontiguousarray(x[it["var"]])
+            z = x[it["var"]]
             rows, _ = it["fj"](z, q)
             g[it["row"]] = rows * d
             if it["fo"] is not None:
                 f += float(np.sum(it["fo"](z, q)[0]))
         return self.d_f * f, g
 
-    def all(self, x, lam, hessian: bool = True):
-        """f, g, ∇f, and per block: Jacobian values (n, nnz), dense Jacobian blocks
-        (n, R, nz), Hessian values of the Lagrangian f + lamᵀ g (n, nnzH), all scaled."""
-        f, g, grad = 0.0, np.zeros(self.n_g), np.zeros(self.n_x)
-        jac, dense, hess = [], [], []
+    def all(self, x, y):
+        """f, g, ∇f, the Jacobian values per block (n, nnz) and, with multipliers y, the
+        Hessian values of the Lagrangian f + yᵀ g per block (n, nnzH), all scaled."""
+        f, g, grad = 0.0, np.empty(self.n_g), np.zeros(self.n_x)
+        jac, hess = [], []
         for it, q, d, dJ in zip(self.blocks.items, self.q, self._d_blk, self._dJ):
-            z = np.ascontiguousarray(x[it["var"]])
+            z = x[it["var"]]
             rows, J = it["fj"](z, q)
             g[it["row"]] = rows * d
-            J = J * dJ
+            J *= dJ
+            jac.append(J)
             if it["fo"] is not None:
                 fo, go = it["fo"](z, q)
                 f += float(np.sum(fo))
-                np.add.at(grad, it["G_var"], go * self.d_f)
-            n, R = it["row"].shape
-            Jd = np.zeros((n, R, it["var"].shape[1]))
-            Jd[:, it["jr"], it["jc"]] = J
-            jac.append(J)
-            dense.append(Jd)
-            if hessian:
-                lam_b = np.ascontiguousarray(lam[it["row"]] * d)
-                (H,) = it["fh"](z, q, lam_b, np.full(1, self.d_f))
+                go *= self.d_f
+                self.band.scatter_add(it["G_var"], go, grad)
+            if y is not None:
+                lam = np.ascontiguousarray(y[it["row"]] * d)
+                (H,) = it["fh"](z, q, lam, np.full(1, self.d_f))
                 hess.append(H)
-        return self.d_f * f, g, grad, jac, dense, hess
+        return self.d_f * f, g, grad, jac, hess
+
+    def all_into(self, x, y, g, grad, jac, hess) -> float:
+        """As all(), into the arrays g (n_g,), grad (n_x,) and the per-block Jacobian and
+        Hessian value arrays; returns f."""
+        f = 0.0
+        grad[:] = 0.0
+        for it, q, d, dJ, J, H in zip(self.blocks.items, self.q, self._d_blk, self._dJ,
+                                      jac, hess):
+            z = x[it["var"]]
+            it["fj"].into([it["rows_buf"], J], z, q)
+            g[it["row"]] = it["rows_buf"] * d
+            J *= dJ
+            if it["fo"] is not None:
+                fo, go = it["fo"](z, q)
+                f += float(np.sum(fo))
+                go *= self.d_f
+                self.band.scatter_add(it["G_var"], go, grad)
+            lam = np.ascontiguousarray(y[it["row"]] * d)
+            it["fh"].into([H], z, q, lam, np.full(1, self.d_f))
+        return self.d_f * f
 
     def jt(self, jac, v):
-        """Jᵀ v (n_x,)."""
+        """Jᵀ v (n_x,) for v (n_g,)."""
         out = np.zeros(self.n_x)
         for it, J in zip(self.blocks.items, jac):
-            out += np.bincount(it["J_var"].ravel(), weights=(J * v[it["J_row"]]).ravel(),
-                               minlength=self.n_x)
+            self.band.tmv(it["J_row"], it["J_var"], J, v, out)
         return out
 
     def jv(self, jac, u):
-        """J u (n_g,)."""
+        """J u (n_g,) for u (n_x,)."""
         out = np.zeros(self.n_g)
         for it, J in zip(self.blocks.items, jac):
-            out += np.bincount(it["J_row"].ravel(), weights=(J * u[it["J_var"]]).ravel(),
-                               minlength=self.n_g)
+            self.band.mv(it["J_row"], it["J_var"], J, u, out)
         return out
-
-
-@dataclass
-class _Bounds:
-    """Finite bounds of x (free unknowns) and of the inequality rows' slacks."""
-
-    lx: np.ndarray
-    ux: np.ndarray
-    hl: np.ndarray    # x has a finite lower bound (and is not fixed)
-    hu: np.ndarray
-    ls: np.ndarray
-    us: np.ndarray
-    sl: np.ndarray    # an inequality row with a finite lower bound
-    su: np.ndarray
-
-
-def _fraction_to_boundary(v, dv, lo, hi, has_lo, has_hi, tau):
-    """The largest α ≤ 1 with v + α dv ≥ (1 − τ)(v − lo) above lo and likewise below hi."""
-    alpha = 1.0
-    if has_lo.any():
-        d = dv[has_lo]
-        neg = d < 0
-        if neg.any():
-            gap = (v - lo)[has_lo][neg]
-            alpha = min(alpha, float(np.min(-tau * gap / d[neg])))
-    if has_hi.any():
-        d = dv[has_hi]
-        pos = d > 0
-        if pos.any():
-            gap = (hi - v)[has_hi][pos]
-            alpha = min(alpha, float(np.min(tau * gap / d[pos])))
-    return alpha
-
-
-def _dual_fraction(z, dz, mask, tau):
-    alpha = 1.0
-    if mask.any():
-        d = dz[mask]
-        neg = d < 0
-        if neg.any():
-            alpha = min(alpha, float(np.min(-tau * z[mask][neg] / d[neg])))
-    return alpha
 
 
 class FastSolver:
@@ -339,7 +316,7 @@ class FastSolver:
         eq = np.isfinite(data.lbg) & (data.lbg == data.ubg) & depends
         ineq = ~eq & (np.isfinite(data.lbg) | np.isfinite(data.ubg)) & depends
         kkt = self._kkt(blocks, eq, ineq, fixed)
-        ev = _Eval(blocks, data.p)
+        ev = _Eval(blocks, data.p, self.band)
         try:
             with np.errstate(all="ignore"):
                 out = _Run(self, kkt, ev, data, mode, max_iter).run()
@@ -359,23 +336,89 @@ class _Failure(Exception):
 
 
 class _Run:
-    """One interior-point run (state and iteration)."""
+    """One interior-point run. The unknowns and slacks are v = (x, s) (s has an entry per
+    row of g, used on the inequality rows); every finite bound is a term k with the index
+    idx[k] into v, a sign sgn[k] (+1 lower, −1 upper), the value bnd[k], its gap
+    sgn (v[idx] − bnd) > 0 and its multiplier w[k] ≥ 0. The state lives in arrays that a C
+    workspace (kernel.py) points to; they are updated in place."""
 
     def __init__(self, solver, kkt, ev, data, mode, max_iter):
-        self.s_, self.kkt, self.ev, self.mode, self.max_iter = solver, kkt, ev, mode, max_iter
+        from . import kernel as K
+
+        self.kkt, self.ev, self.mode, self.max_iter = kkt, ev, mode, max_iter
         self.band = solver.band
+        self.C = K.library()
+        n_x, n_g = ev.n_x, ev.n_g
+        self.n_x = n_x
         fixed = kkt.fixed
         lx, ux = data.lbx.astype(float), data.ubx.astype(float)
-        self.x = self._push(np.asarray(data.x0, dtype=float).copy(), lx, ux,
-                            np.isfinite(lx) & ~fixed, np.isfinite(ux) & ~fixed)
-        self.x[fixed] = lx[fixed]
-        ev.set_scaling(self.x)
+        x = self._push(np.asarray(data.x0, dtype=float).copy(), lx, ux,
+                       np.isfinite(lx) & ~fixed, np.isfinite(ux) & ~fixed)
+        x[fixed] = lx[fixed]
+        ev.set_scaling(x)
         d = ev.d_g
-        self.b = _Bounds(lx=lx, ux=ux, hl=np.isfinite(lx) & ~fixed, hu=np.isfinite(ux) & ~fixed,
-                         ls=data.lbg * d, us=data.ubg * d,
-                         sl=kkt.ineq & np.isfinite(data.lbg), su=kkt.ineq & np.isfinite(data.ubg))
-        self.b_eq = np.where(kkt.eq, data.lbg * d, 0.0)
-        self.n_c = int(self.b.hl.sum() + self.b.hu.sum() + self.b.sl.sum() + self.b.su.sum())
+        ls, us = data.lbg * d, data.ubg * d
+        terms = [(np.flatnonzero(np.isfinite(lx) & ~fixed), 1.0, lx),
+                 (np.flatnonzero(np.isfinite(ux) & ~fixed), -1.0, ux),
+                 (np.flatnonzero(kkt.ineq & np.isfinite(ls)), 1.0, ls),
+                 (np.flatnonzero(kkt.ineq & np.isfinite(us)), -1.0, us)]
+        self.idx = np.concatenate([terms[0][0], terms[1][0], n_x + terms[2][0],
+                                   n_x + terms[3][0]]).astype(np.int64)
+        self.sgn = np.concatenate([np.full(len(t[0]), t[1]) for t in terms])
+        self.bnd = np.concatenate([t[2][t[0]] for t in terms])
+        self.nv = n_x + n_g
+        self.free = ~fixed
+        self.lo_s = np.where(kkt.ineq, ls, -np.inf)
+        self.hi_s = np.where(kkt.ineq, us, np.inf)
+        nt, nk, w = len(self.idx), kkt.n, kkt.m + 1
+        z = np.zeros
+        self.a = {"v": z(self.nv), "y": z(n_g), "w": z(nt), "gap": z(nt), "g": z(n_g),
+                  "grad": z(n_x), "Jty": z(n_x), "b_eq": np.where(kkt.eq, ls, 0.0),
+                  "K": z(nk * w + 1), "A": z(nk * w), "tiny": z(nk), "sig": z(self.nv),
+                  "sig_s": z(n_g), "D": z(n_g), "inv_gap": z(nt), "inv_sig_s": z(n_g),
+                  "rhs": z(nk), "sol": z(nk), "res": z(nk),
+                  "tx": z(n_x), "tg": z(n_g), "rb": z(self.nv), "c": z(n_g),
+                  "dv": z(self.nv), "dy": z(n_g), "dw": z(nt), "dgap": z(nt), "mu": z(nt)}
+        self.a["v"][:n_x] = x
+        self.b_eq = self.a["b_eq"]
+        self.blocks = []
+
+        def address(colfun):
+            return None if colfun is None else ctypes.cast(colfun._cfun, ctypes.c_void_p).value
+
+        for it, q, d_blk, dJ, (fh, fp, fe) in zip(ev.blocks.items, ev.q, ev._d_blk, ev._dJ,
+                                                 kkt.flat):
+            nc, R = it["row"].shape
+            nz = it["var"].shape[1]
+            ng = it["G_var"].shape[1] if it["fo"] is not None else 0
+            self.blocks.append({
+                "ncopy": nc, "R": R, "nnzJ": it["J_row"].shape[1], "nnzH": fh.shape[1],
+                "npair": len(it["pair_p"]), "J_row": it["J_row"], "J_var": it["J_var"],
+                "row": it["row"], "flatH": fh, "flatE": fe, "flatP": fp, "pp": it["pair_p"],
+                "pq": it["pair_q"], "pr": it["pair_r"],
+                "J": z((nc, it["J_row"].shape[1])), "H": z((nc, fh.shape[1])),
+                "Drow": z((nc, R)), "fj": address(it["fj"]), "fo": address(it["fo"]),
+                "fh": address(it["fh"]), "nz": nz, "nq": q.shape[1], "ngrad": ng,
+                "var": it["var"], "G_var": it["G_var"] if ng else None, "q": q,
+                "d_blk": np.ascontiguousarray(d_blk), "dJ": np.ascontiguousarray(dJ),
+                "zb": z((nc, nz)), "rows": z((nc, R)), "lam": z((nc, R)),
+                "gob": z((nc, ng)) if ng else None, "fob": z(nc) if ng else None})
+        self.ws = K.Workspace()
+        sizes = {"n_x": n_x, "n_g": n_g, "nv": self.nv, "nterm": nt, "n_kkt": nk,
+                 "m": kkt.m, "nb": len(self.blocks), "n_free": int(self.free.sum()),
+                 "n_fixed": int(fixed.sum()), "n_e": kkt.n_eq}
+        arrays = dict(self.a, idx=self.idx, sgn=self.sgn, bnd=self.bnd, pos_x=kkt.pos_x,
+                      pos_e=np.where(kkt.pos_e >= 0, kkt.pos_e, 0), free_idx=np.flatnonzero(self.free),
+                      diag_free=kkt.diag_free, diag_fixed=kkt.diag_fixed, diag_e=kkt.diag_e,
+                      eq=kkt.eq, ineq=kkt.ineq, fixed=fixed)
+        self._keep = K.fill(self.ws, arrays, self.blocks, sizes, PIVOT_REL, REFINE_STEPS,
+                            REFINE_TOL, SLACK_MOVE)
+        self.ws.d_f = ev.d_f
+        self._neg = ctypes.c_longlong(0)
+        self._ap, self._ad = ctypes.c_double(0.0), ctypes.c_double(0.0)
+        self._f = ctypes.c_double(0.0)
+        self._err = np.zeros(5)
+        self._g_trial = np.zeros(n_g)
 
     @staticmethod
     def _push(v, lo, hi, has_lo, has_hi):
@@ -388,176 +431,155 @@ class _Run:
         v = np.where(has_hi, np.minimum(v, hi - pu), v)
         return v
 
-    # --- pieces of the Newton step -------------------------------------------------------
+    # --- evaluation and errors ------------------------------------------------------------
 
-    def gaps(self, x, s):
-        b = self.b
-        return (np.where(b.hl, x - b.lx, 1.0), np.where(b.hu, b.ux - x, 1.0),
-                np.where(b.sl, s - b.ls, 1.0), np.where(b.su, b.us - s, 1.0))
+    def gap(self, v):
+        return self.sgn * (v[self.idx] - self.bnd)
 
-    def complementarity(self, x, s, zl, zu, vl, vu):
-        gl, gu, hl_, hu_ = self.gaps(x, s)
-        b = self.b
-        return np.concatenate([(zl * gl)[b.hl], (zu * gu)[b.hu], (vl * hl_)[b.sl],
-                               (vu * hu_)[b.su]])
+    def evaluate(self):
+        """f, g, ∇f, Jacobians, Hessians, Jᵀy and the gaps at the current point (C)."""
+        a = self.a
+        flag = self.C["ws_evaluate"](ctypes.byref(self.ws), a["v"].ctypes.data,
+                                     a["g"].ctypes.data, ctypes.byref(self._f), 1, 1)
+        if flag:
+            raise _Failure(f"a block function failed (code {flag})", a["v"][:self.n_x], -1)
+        self.f = self._f.value
 
-    def factor(self, H, Jd, D, sig_x, delta_w, delta_c, jac):
-        K = self.kkt.assemble(H, Jd, D, sig_x, delta_w, delta_c, jac)
-        A = K.copy()
-        status, neg = self.band.ldl(A, PIVOT_TINY)
-        return K, A, status, neg
+    def fg(self, v):
+        """(f, g) at the point v (scaled), g a new array."""
+        g = np.empty(self.ev.n_g)
+        flag = self.C["ws_evaluate"](ctypes.byref(self.ws), v.ctypes.data, g.ctypes.data,
+                                     ctypes.byref(self._f), 0, 0)
+        if flag:
+            return np.nan, g
+        return self._f.value, g
 
-    def newton(self, K, A, rhs):
-        """Solve the factored system with iterative refinement against K."""
-        sol = self.band.solve(A, rhs.copy())
-        for _ in range(REFINE_STEPS):
-            r = rhs - self.band.matvec(K, sol)
-            if not np.all(np.isfinite(r)) or np.max(np.abs(r)) <= 1e-15 * (
-                    1 + np.max(np.abs(rhs))):
-                break
-            sol += self.band.solve(A, r)
-        return sol
-
-    def direction(self, st, fact, mu_l, mu_u, mu_vl, mu_vu):
-        """The primal-dual step for the complementarity targets μ (per bound)."""
-        b, kkt, ev = self.b, self.kkt, self.ev
-        x, s, y = st["x"], st["s"], st["y"]
-        zl, zu, vl, vu = st["zl"], st["zu"], st["vl"], st["vu"]
-        gl, gu, hl_, hu_ = self.gaps(x, s)
-        K, A, D, sig_s = fact["K"], fact["A"], fact["D"], fact["sig_s"]
-        r_x = -(st["grad"] + st["Jty"])
-        r_x = r_x + np.where(b.hl, mu_l / gl, 0.0) - np.where(b.hu, mu_u / gu, 0.0)
-        r_s = np.where(kkt.ineq, y + np.where(b.sl, mu_vl / hl_, 0.0)
-                       - np.where(b.su, mu_vu / hu_, 0.0), 0.0)
-        r_E = np.where(kkt.eq, -(st["g"] - self.b_eq), 0.0)
-        r_I = np.where(kkt.ineq, -(st["g"] - s), 0.0)
-        w_I = np.where(kkt.ineq, D * (r_I + np.where(kkt.ineq, r_s / sig_s, 0.0)), 0.0)
-        rhs = np.zeros(kkt.n)
-        rx = r_x + ev.jt(st["jac"], w_I)
-        rx[kkt.fixed] = 0.0
-        rhs[kkt.pos_x] = rx
-        rhs[kkt.pos_e[kkt.eq]] = r_E[kkt.eq]
-        sol = self.newton(K, A, rhs)
-        dx = sol[kkt.pos_x]
-        dx[kkt.fixed] = 0.0
-        dyE = np.zeros(ev.n_g)
-        dyE[kkt.eq] = sol[kkt.pos_e[kkt.eq]]
-        Jdx = ev.jv(st["jac"], dx)
-        dyI = np.where(kkt.ineq, D * (Jdx - r_I - np.where(kkt.ineq, r_s / sig_s, 0.0)), 0.0)
-        ds = np.where(kkt.ineq, (r_s + dyI) / sig_s, 0.0)
-        dzl = np.where(b.hl, (mu_l - zl * gl - zl * dx) / gl, 0.0)
-        dzu = np.where(b.hu, (mu_u - zu * gu + zu * dx) / gu, 0.0)
-        dvl = np.where(b.sl, (mu_vl - vl * hl_ - vl * ds) / hl_, 0.0)
-        dvu = np.where(b.su, (mu_vu - vu * hu_ + vu * ds) / hu_, 0.0)
-        return {"x": dx, "s": ds, "y": dyE + dyI, "zl": dzl, "zu": dzu, "vl": dvl, "vu": dvu}
-
-    def evaluate(self, st):
-        f, g, grad, jac, Jd, H = self.ev.all(st["x"], st["y"])
-        st.update(f=f, g=g, grad=grad, jac=jac, Jd=Jd, H=H,
-                  Jty=self.ev.jt(jac, st["y"]))
-
-    def errors(self, st, mu):
-        """(E_μ, dual infeasibility, primal infeasibility, complementarity) as Ipopt's."""
-        b, kkt = self.b, self.kkt
-        free = ~kkt.fixed
-        rd = (st["grad"] + st["Jty"] - st["zl"] + st["zu"])[free]
-        rs = (-st["y"] - st["vl"] + st["vu"])[kkt.ineq]
-        dual = max(float(np.max(np.abs(rd), initial=0.0)), float(np.max(np.abs(rs), initial=0.0)))
-        prim_e = np.abs(st["g"] - self.b_eq)[kkt.eq]
-        prim_i = np.abs(st["g"] - st["s"])[kkt.ineq]
-        primal = max(float(np.max(prim_e, initial=0.0)), float(np.max(prim_i, initial=0.0)))
-        comp = self.complementarity(st["x"], st["s"], st["zl"], st["zu"], st["vl"], st["vu"])
-        compl = float(np.max(np.abs(comp - mu), initial=0.0))
-        zsum = (np.sum(st["zl"]) + np.sum(st["zu"]) + np.sum(st["vl"]) + np.sum(st["vu"]))
-        n_z = max(self.n_c, 1)
-        s_d = max(S_MAX, (np.sum(np.abs(st["y"])) + zsum) / (len(st["y"]) + n_z)) / S_MAX
+    def errors(self, mu):
+        """(E_μ, dual infeasibility, primal infeasibility, complementarity), Ipopt's error."""
+        e = self._err
+        self.C["ws_errors"](ctypes.byref(self.ws), mu, e.ctypes.data)
+        dual, primal, comp, ysum, zsum = e
+        n_z = max(len(self.idx), 1)
+        s_d = max(S_MAX, (ysum + zsum) / (self.ev.n_g + n_z)) / S_MAX
         s_c = max(S_MAX, zsum / n_z) / S_MAX
-        return max(dual / s_d, primal, compl / s_c), dual, primal, compl
+        return max(dual / s_d, primal, comp / s_c), dual, primal, comp
 
-    def prepare(self, st, delta_w, delta_c):
-        """Σ's, the J_Iᵀ D J_I weights and the factorisation at the current point."""
-        b, kkt = self.b, self.kkt
-        gl, gu, hl_, hu_ = self.gaps(st["x"], st["s"])
-        sig_x = np.where(b.hl, st["zl"] / gl, 0.0) + np.where(b.hu, st["zu"] / gu, 0.0)
-        sig_s = np.where(b.sl, st["vl"] / hl_, 0.0) + np.where(b.su, st["vu"] / hu_, 0.0)
-        sig_s = np.where(kkt.ineq, sig_s + delta_w, 1.0)
-        D = np.where(kkt.ineq, 1.0 / (1.0 / sig_s + delta_c), 0.0)
-        Db = [np.ascontiguousarray(D[it["row"]]) for it in self.ev.blocks.items]
-        K, A, status, neg = self.factor(st["H"], st["Jd"], Db, sig_x, delta_w, delta_c,
-                                        st["jac"])
-        return {"K": K, "A": A, "D": D, "sig_s": sig_s, "status": status, "neg": neg}
+    def residual(self, v, g):
+        """g_E − b_E on the equality rows, g_I − s on the inequality rows, 0 elsewhere."""
+        kkt = self.kkt
+        return np.where(kkt.eq, g - self.b_eq, np.where(kkt.ineq, g - v[self.n_x:], 0.0))
 
-    def factor_with_inertia(self, st, state):
+    # --- the Newton step (kernel.py) ------------------------------------------------------
+
+    def factor(self, delta_w, delta_c):
+        status = self.C["ws_prepare"](ctypes.byref(self.ws), delta_w, delta_c,
+                                      ctypes.byref(self._neg))
+        return int(status), int(self._neg.value)
+
+    def factor_with_inertia(self, state):
         """Factor with inertia correction (Ipopt §3.1): δ_w grows until the matrix has
         exactly n_eq negative pivots; δ_c where it is singular."""
         delta_c = 0.0
-        fact = self.prepare(st, 0.0, delta_c)
-        if fact["status"] > 0:
+        status, neg = self.factor(0.0, delta_c)
+        if status == -2:
+            raise _Failure("the Newton matrix holds NaN or inf", self.a["v"][:self.n_x],
+                           state["it"])
+        if status > 0:
             delta_c = DELTA_C
-            fact = self.prepare(st, 0.0, delta_c)
-        if fact["status"] == 0 and fact["neg"] == self.kkt.n_eq:
-            return fact
-        dw = (DELTA_W_FIRST if state["dw_last"] == 0.0
-              else max(DELTA_W_MIN, state["dw_last"] / 3))
+            status, neg = self.factor(0.0, delta_c)
+        if status == 0 and neg == self.kkt.n_eq:
+            return
         first = state["dw_last"] == 0.0
+        dw = DELTA_W_FIRST if first else max(DELTA_W_MIN, state["dw_last"] / 3)
         while dw <= DELTA_W_MAX:
-            fact = self.prepare(st, dw, delta_c)
-            if fact["status"] > 0 and delta_c == 0.0:
+            status, neg = self.factor(dw, delta_c)
+            if status > 0 and delta_c == 0.0:
                 delta_c = DELTA_C
                 continue
-            if fact["status"] == 0 and fact["neg"] == self.kkt.n_eq:
+            if status == 0 and neg == self.kkt.n_eq:
                 state["dw_last"] = dw
-                return fact
+                return
             dw *= 100.0 if first else 8.0
-        raise _Failure("no inertia correction gave a descent direction", st["x"],
-                       state["it"])
+        raise _Failure("no inertia correction gave a descent direction",
+                       self.a["v"][:self.n_x], state["it"])
+
+    def direction(self, mu, c=None, copy: bool = True) -> dict | None:
+        """The Newton step for the complementarity targets mu (per bound term); c: the
+        constraint residuals to remove (default those at the point). A copy, or None with
+        copy=False (then last_direction() has it)."""
+        a = self.a
+        a["mu"][:] = mu
+        if c is not None:
+            a["c"][:] = c
+        self.C["ws_direction"](ctypes.byref(self.ws), 0 if c is None else 1)
+        if copy:
+            return {k: a["d" + k].copy() for k in ("v", "y", "w", "gap")}
+        return None
+
+    def last_direction(self) -> dict:
+        """The arrays of the last direction (not copies: the next one overwrites them)."""
+        a = self.a
+        return {k: a["d" + k] for k in ("v", "y", "w", "gap")}
+
+    def alphas(self, d, tau):
+        """Fraction to the boundary for the primal (gaps) and the dual (w) step of the
+        direction d (the last one computed unless d is a copy of another)."""
+        a = self.a
+        if d["gap"] is not a["dgap"]:
+            a["dgap"][:] = d["gap"]
+            a["dw"][:] = d["w"]
+        self.C["ws_alphas"](ctypes.byref(self.ws), tau, ctypes.byref(self._ap),
+                            ctypes.byref(self._ad))
+        return self._ap.value, self._ad.value
 
     # --- the iteration ------------------------------------------------------------------
 
     def start(self):
-        b, kkt, ev = self.b, self.kkt, self.ev
-        _, g = ev.fg(self.x)
-        s = np.where(kkt.ineq, self._push(g, b.ls, b.us, b.sl, b.su), 0.0)
-        ones_x, ones_g = np.ones(ev.n_x), np.ones(ev.n_g)
-        st = {"x": self.x, "s": s, "y": np.zeros(ev.n_g),
-              "zl": np.where(b.hl, ones_x, 0.0), "zu": np.where(b.hu, ones_x, 0.0),
-              "vl": np.where(b.sl, ones_g, 0.0), "vu": np.where(b.su, ones_g, 0.0)}
-        self.evaluate(st)
-        y = self.least_squares_multipliers(st)
+        a, kkt = self.a, self.kkt
+        _, g = self.fg(a["v"])
+        lo, hi = self.lo_s, self.hi_s
+        a["v"][self.n_x:] = np.where(kkt.ineq, self._push(g, lo, hi, np.isfinite(lo),
+                                                          np.isfinite(hi)), 0.0)
+        a["w"][:] = 1.0
+        self.evaluate()
+        y = self.least_squares_multipliers()
         if y is not None and np.max(np.abs(y), initial=0.0) <= MULTIPLIER_INIT_MAX:
-            st["y"] = y
-            self.evaluate(st)
-        return st
+            a["y"][:] = y
+            self.evaluate()
 
-    def least_squares_multipliers(self, st):
+    def least_squares_multipliers(self):
         """y minimising the dual infeasibility at the start (Ipopt's constraint multiplier
         initialisation): the Newton system with W = 0, Σ = I and no constraint residuals."""
-        kkt, ev = self.kkt, self.ev
+        a, kkt, ev, n_x = self.a, self.kkt, self.ev, self.n_x
         D = np.where(kkt.ineq, 1.0, 0.0)
-        Db = [np.ascontiguousarray(D[it["row"]]) for it in ev.blocks.items]
-        zeros = [np.zeros_like(h) for h in st["H"]]
-        K = kkt.assemble(zeros, st["Jd"], Db, np.ones(ev.n_x), 0.0, 0.0, st["jac"])
-        A = K.copy()
-        status, neg = self.band.ldl(A, PIVOT_TINY)
+        items = ev.blocks.items
+        Db = [np.ascontiguousarray(D[it["row"]]) for it in items]
+        J = [b["J"] for b in self.blocks]
+        zeros = [np.zeros_like(b["H"]) for b in self.blocks]
+        Kb = kkt.assemble(self.band, items, zeros, J, Db, np.ones(int(self.free.sum())),
+                          0.0, 0.0)
+        A = Kb.copy()
+        status, neg = self.band.ldl(A, _pivot_floor(Kb))
         if status != 0 or neg != kkt.n_eq:
             return None
-        b_x = -(st["grad"] - st["zl"] + st["zu"])
-        b_s = np.where(kkt.ineq, st["vl"] - st["vu"], 0.0)
-        rhs = np.zeros(kkt.n)
-        rx = b_x + ev.jt(st["jac"], np.where(kkt.ineq, b_s, 0.0))
+        zv = np.bincount(self.idx, weights=-self.sgn * a["w"], minlength=self.nv)
+        b_x = -(a["grad"] + zv[:n_x])
+        b_s = np.where(kkt.ineq, -zv[n_x:], 0.0)
+        rx = b_x + ev.jt(J, b_s)
         rx[kkt.fixed] = 0.0
+        rhs = np.zeros(kkt.n)
         rhs[kkt.pos_x] = rx
-        sol = self.newton(K, A, rhs)
-        w = sol[kkt.pos_x]
-        w[kkt.fixed] = 0.0
+        sol = self.band.solve(A, rhs.copy())
+        wx = sol[kkt.pos_x]
+        wx[kkt.fixed] = 0.0
         y = np.zeros(ev.n_g)
         y[kkt.eq] = sol[kkt.pos_e[kkt.eq]]
-        y = np.where(kkt.ineq, ev.jv(st["jac"], w) - b_s, y)
+        y = np.where(kkt.ineq, ev.jv(J, wx) - b_s, y)
         return y if np.all(np.isfinite(y)) else None
 
     def run(self):
-        st = self.start()
-        mode = self.mode
+        self.start()
+        a, mode = self.a, self.mode
         tol, acc_tol = mode["tol"], mode["acceptable_tol"]
         state = {"dw_last": 0.0, "it": 0}
         mu = mode.get("mu_init", 0.1)
@@ -565,136 +587,157 @@ class _Run:
         filt = []
         for it in range(self.max_iter + 1):
             state["it"] = it
-            if not (np.isfinite(st["f"]) and np.all(np.isfinite(st["g"]))):
-                raise _Failure("the functions returned NaN or inf", st["x"], it)
-            E0 = self.errors(st, 0.0)[0]
+            if not (np.isfinite(self.f) and np.all(np.isfinite(a["g"]))):
+                raise _Failure("the functions returned NaN or inf", a["v"][:self.n_x], it)
+            E0 = self.errors(0.0)[0]
             if E0 <= tol:
-                return self._done(Status.OPTIMAL, st, it, "Solve_Succeeded")
+                return self._done(Status.OPTIMAL, it, "Solve_Succeeded")
             acceptable = acceptable + 1 if E0 <= acc_tol else 0
             if acceptable >= ACCEPTABLE_ITER:
-                return self._done(Status.ACCEPTABLE, st, it, "Solved_To_Acceptable_Level")
+                return self._done(Status.ACCEPTABLE, it, "Solved_To_Acceptable_Level")
             if it == self.max_iter:
                 break
             if mode["mehrotra"]:
-                step = self._mehrotra(st, state)
-                alpha_p, alpha_d = step.pop("alpha_p"), step.pop("alpha_d")
+                d, alpha_p, alpha_d = self._mehrotra(state)
+                # the equality multipliers move with the dual step in the predictor-corrector
+                # (as in LP codes; with the primal step the dual residual stalls)
+                alpha_y = alpha_d
             else:
-                while self.errors(st, mu)[0] <= KAPPA_EPS * mu and mu > tol / 10:
+                while self.errors(mu)[0] <= KAPPA_EPS * mu and mu > tol / 10:
                     mu = max(tol / 10, min(KAPPA_MU * mu, mu**THETA_MU))
-                    filt = []
-                step, alpha_p, alpha_d = self._filter_step(st, state, mu, filt)
-            # the equality multipliers move with the dual step in the predictor-corrector
-            # (as in LP codes; with the primal step the dual residual stalls), with the
-            # primal one in the line-search mode (Ipopt's alpha_for_y = primal)
-            alpha_y = alpha_d if mode["mehrotra"] else alpha_p
-            self._update(st, step, alpha_p, alpha_d, alpha_y,
-                         mu if not mode["mehrotra"] else None)
-            self.evaluate(st)
-        return self._done(Status.MAX_ITER, st, self.max_iter, "Maximum_Iterations_Exceeded")
+                    filt.clear()
+                d, alpha_p, alpha_d = self._filter_step(state, mu, filt)
+                alpha_y = alpha_p  # Ipopt's alpha_for_y = primal
+            # Σ kept close to the primal one (Ipopt eq. 16) in the line-search mode
+            self.step(d, alpha_p, alpha_y, alpha_d, mu, 0.0 if mode["mehrotra"] else KAPPA_SIGMA)
+            self.evaluate()
+        return self._done(Status.MAX_ITER, self.max_iter, "Maximum_Iterations_Exceeded")
 
-    def _done(self, status, st, it, message):
-        ev = self.ev
-        return (status, st["x"].copy(), float(st["f"]) / ev.d_f, it, message,
-                st["y"] * ev.d_g / ev.d_f)
+    def step(self, d, alpha_p, alpha_y, alpha_d, mu, clip):
+        """v, y, w moved by the direction d (C); w clipped around μ/gap if clip > 0."""
+        a = self.a
+        for k in ("v", "y", "w"):
+            if d[k] is not a["d" + k]:
+                a["d" + k][:] = d[k]
+        self.C["ws_update"](ctypes.byref(self.ws), alpha_p, alpha_y, alpha_d, mu, clip)
 
-    def _update(self, st, d, alpha_p, alpha_d, alpha_y, mu):
-        b = self.b
-        st["x"] = st["x"] + alpha_p * d["x"]
-        st["s"] = st["s"] + alpha_p * d["s"]
-        st["y"] = st["y"] + alpha_y * d["y"]
-        for k in ("zl", "zu", "vl", "vu"):
-            st[k] = st[k] + alpha_d * d[k]
-        if mu is not None:  # keep the primal-dual Σ close to the primal one (Ipopt eq. 16)
-            gl, gu, hl_, hu_ = self.gaps(st["x"], st["s"])
-            for k, gap, mask in (("zl", gl, b.hl), ("zu", gu, b.hu), ("vl", hl_, b.sl),
-                                 ("vu", hu_, b.su)):
-                lo = mu / (KAPPA_SIGMA * gap)
-                hi = KAPPA_SIGMA * mu / gap
-                st[k] = np.where(mask, np.clip(st[k], lo, hi), 0.0)
+    def _done(self, status, it, message):
+        a, ev = self.a, self.ev
+        return (status, a["v"][:self.n_x].copy(), float(self.f) / ev.d_f, it, message,
+                a["y"] * ev.d_g / ev.d_f)
 
-    def _alphas(self, st, d, tau):
-        b = self.b
-        ap = min(_fraction_to_boundary(st["x"], d["x"], b.lx, b.ux, b.hl, b.hu, tau),
-                 _fraction_to_boundary(st["s"], d["s"], b.ls, b.us, b.sl, b.su, tau))
-        ad = min(_dual_fraction(st["zl"], d["zl"], b.hl, tau),
-                 _dual_fraction(st["zu"], d["zu"], b.hu, tau),
-                 _dual_fraction(st["vl"], d["vl"], b.sl, tau),
-                 _dual_fraction(st["vu"], d["vu"], b.su, tau))
-        return ap, ad
-
-    def _mehrotra(self, st, state):
+    def _mehrotra(self, state):
         """Predictor-corrector step (Mehrotra 1992) with one factorisation."""
-        b = self.b
-        comp = self.complementarity(st["x"], st["s"], st["zl"], st["zu"], st["vl"], st["vu"])
+        a = self.a
+        comp = a["w"] * a["gap"]
         mu = float(np.mean(comp)) if comp.size else 0.0
-        fact = self.factor_with_inertia(st, state)
-        zero = np.zeros(self.ev.n_x), np.zeros(self.ev.n_g)
-        aff = self.direction(st, fact, zero[0], zero[0], zero[1], zero[1])
-        ap, ad = self._alphas(st, aff, 1.0)
-        gl, gu, hl_, hu_ = self.gaps(st["x"], st["s"])
-        new = self.complementarity(st["x"] + ap * aff["x"], st["s"] + ap * aff["s"],
-                                   st["zl"] + ad * aff["zl"], st["zu"] + ad * aff["zu"],
-                                   st["vl"] + ad * aff["vl"], st["vu"] + ad * aff["vu"])
+        self.factor_with_inertia(state)
+        aff = self.direction(0.0)
+        ap, ad = self.alphas(aff, 1.0)
+        new = (a["gap"] + ap * aff["gap"]) * (a["w"] + ad * aff["w"])
         mu_aff = float(np.mean(new)) if new.size else 0.0
         sigma = (mu_aff / mu) ** 3 if mu > 0 else 0.0
-        target = sigma * mu
-        mu_l = np.where(b.hl, target - aff["x"] * aff["zl"], 0.0)
-        mu_u = np.where(b.hu, target + aff["x"] * aff["zu"], 0.0)
-        mu_vl = np.where(b.sl, target - aff["s"] * aff["vl"], 0.0)
-        mu_vu = np.where(b.su, target + aff["s"] * aff["vu"], 0.0)
-        d = self.direction(st, fact, mu_l, mu_u, mu_vl, mu_vu)
+        self.direction(sigma * mu - aff["gap"] * aff["w"], copy=False)
+        d = self.last_direction()
         tau = min(max(TAU_MIN, 1.0 - mu), TAU_MAX)
-        ap, ad = self._alphas(st, d, tau)
-        d["alpha_p"], d["alpha_d"] = ap, ad
-        return d
+        ap, ad = self.alphas(d, tau)
+        return d, ap, ad
 
     # --- the filter line search (non-convex problems) -------------------------------------
 
-    def _theta_phi(self, x, s, g, f, mu):
-        b, kkt = self.b, self.kkt
-        theta = float(np.sum(np.abs(g - self.b_eq)[kkt.eq]) + np.sum(np.abs(g - s)[kkt.ineq]))
-        gl, gu, hl_, hu_ = self.gaps(x, s)
-        if (np.any(gl[b.hl] <= 0) or np.any(gu[b.hu] <= 0) or np.any(hl_[b.sl] <= 0)
-                or np.any(hu_[b.su] <= 0)):
-            return theta, np.inf
-        phi = f - mu * (np.sum(np.log(gl[b.hl])) + np.sum(np.log(gu[b.hu]))
-                        + np.sum(np.log(hl_[b.sl])) + np.sum(np.log(hu_[b.su])))
-        return theta, float(phi)
+    def _theta_phi(self, v, g, f, mu):
+        """The filter's measures: θ = ‖c‖₁ and the barrier function φ (inf outside)."""
+        out = self._err
+        self.C["ws_theta_phi"](ctypes.byref(self.ws), v.ctypes.data, g.ctypes.data, f, mu,
+                               out.ctypes.data)
+        return float(out[0]), float(out[1])
 
-    def _filter_step(self, st, state, mu, filt):
-        b = self.b
-        fact = self.factor_with_inertia(st, state)
-        full = np.full(self.ev.n_x, mu), np.full(self.ev.n_g, mu)
-        d = self.direction(st, fact, full[0], full[0], full[1], full[1])
+    def _filter_step(self, state, mu, filt):
+        """Direction and step by the filter line search (Wächter & Biegler 2006, Alg. A),
+        with second-order corrections of a rejected full step (§2.4)."""
+        a = self.a
+        self.factor_with_inertia(state)
+        d = self.direction(mu)
         tau = min(max(TAU_MIN, 1.0 - mu), TAU_MAX)
-        ap_max, ad = self._alphas(st, d, tau)
-        theta, phi = self._theta_phi(st["x"], st["s"], st["g"], st["f"], mu)
-        gl, gu, hl_, hu_ = self.gaps(st["x"], st["s"])
-        dphi = (float(st["grad"] @ d["x"])
-                - mu * float(np.sum((d["x"] / gl)[b.hl]) - np.sum((d["x"] / gu)[b.hu]))
-                - mu * float(np.sum((d["s"] / hl_)[b.sl]) - np.sum((d["s"] / hu_)[b.su])))
+        ap_max, ad = self.alphas(d, tau)
+        theta, phi = self._theta_phi(a["v"], a["g"], self.f, mu)
+        dphi = float(a["grad"] @ d["v"][:self.n_x]) - mu * float(np.sum(d["gap"] / a["gap"]))
         theta_max = state.setdefault("theta_max", 1e4 * max(1.0, theta))
         theta_min = state.setdefault("theta_min", 1e-4 * max(1.0, theta))
-        alpha = ap_max
-        while alpha >= ALPHA_MIN:
-            x_t, s_t = st["x"] + alpha * d["x"], st["s"] + alpha * d["s"]
-            f_t, g_t = self.ev.fg(x_t)
-            th_t, ph_t = self._theta_phi(x_t, s_t, g_t, f_t, mu)
-            if np.isfinite(ph_t) and np.isfinite(th_t) and th_t <= theta_max:
-                switching = dphi < 0 and alpha * (-dphi) ** S_PHI > DELTA * theta**S_THETA
-                if switching and theta <= theta_min:
-                    if ph_t <= phi + ETA_PHI * alpha * dphi and not _dominated(filt, th_t, ph_t):
-                        return d, alpha, ad
-                elif ((th_t <= (1 - GAMMA_THETA) * theta or ph_t <= phi - GAMMA_PHI * theta)
-                      and not _dominated(filt, th_t, ph_t)):
+
+        def acceptable(alpha, th_t, ph_t):
+            """The filter's verdict on a trial point reached with step alpha."""
+            if not (np.isfinite(ph_t) and np.isfinite(th_t)) or th_t > theta_max:
+                return False
+            if _dominated(filt, th_t, ph_t):
+                return False
+            switching = dphi < 0 and alpha * (-dphi) ** S_PHI > DELTA * theta**S_THETA
+            if switching and theta <= theta_min:
+                return ph_t <= phi + ETA_PHI * alpha * dphi
+            if th_t <= (1 - GAMMA_THETA) * theta or ph_t <= phi - GAMMA_PHI * theta:
+                if not (switching and ph_t <= phi + ETA_PHI * alpha * dphi):
                     filt.append(((1 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta))
-                    return d, alpha, ad
+                return True
+            return False
+
+        alpha = ap_max
+        first = True
+        while alpha >= ALPHA_MIN:
+            v_t = a["v"] + alpha * d["v"]
+            f_t, g_t = self.fg(v_t)
+            th_t, ph_t = self._theta_phi(v_t, g_t, f_t, mu)
+            if acceptable(alpha, th_t, ph_t):
+                return d, alpha, ad
+            if first and np.isfinite(th_t) and th_t >= theta:
+                soc = self._second_order_correction(mu, alpha, v_t, g_t, th_t, tau,
+                                                    acceptable)
+                if soc is not None:
+                    return soc
+            first = False
             # a step too small to matter: take it (Ipopt's tiny-step rule)
-            if np.max(np.abs(alpha * d["x"]) / (1 + np.abs(st["x"]))) < 1e-14:
+            if np.max(np.abs(alpha * d["v"]) / (1 + np.abs(a["v"]))) < 1e-14:
                 return d, alpha, ad
             alpha *= 0.5
         raise _Failure("the line search found no acceptable step (a restoration phase "
-                       "would be needed)", st["x"], state["it"])
+                       "would be needed)", a["v"][:self.n_x], state["it"])
+
+    def _second_order_correction(self, mu, alpha, v_t, g_t, th_t, tau, acceptable):
+        """Up to MAX_SOC corrections of the full step's constraint residual with the same
+        matrix (Ipopt §2.4); the corrected step if the filter accepts one."""
+        a = self.a
+        c_soc = alpha * self.residual(a["v"], a["g"]) + self.residual(v_t, g_t)
+        th_old = th_t
+        for _ in range(MAX_SOC):
+            d_soc = self.direction(mu, c_soc)
+            a_soc, ad_soc = self.alphas(d_soc, tau)
+            v_s = a["v"] + a_soc * d_soc["v"]
+            f_s, g_s = self.fg(v_s)
+            th_s, ph_s = self._theta_phi(v_s, g_s, f_s, mu)
+            if acceptable(alpha, th_s, ph_s):
+                return d_soc, a_soc, ad_soc
+            if not np.isfinite(th_s) or th_s > KAPPA_SOC * th_old:
+                return None
+            th_old = th_s
+            c_soc = a_soc * c_soc + self.residual(v_s, g_s)
+        return None
+
+
+def _pivot_floor(K: np.ndarray) -> np.ndarray:
+    """PIVOT_REL times the largest entry of each row of the band matrix K (n, m+1)."""
+    a = np.abs(K)
+    row = np.max(a, axis=1)
+    for t in range(1, K.shape[1]):  # the upper part of row i is column i of the band
+        row[:-t] = np.maximum(row[:-t], a[t:, t])
+    return PIVOT_REL * row
+
+
+def _bounds(run, lower: bool) -> np.ndarray:
+    """The (scaled) bounds of the inequality rows, (n_g,), ±inf where none."""
+    out = np.full(run.ev.n_g, -np.inf if lower else np.inf)
+    sel = (run.sgn > 0) if lower else (run.sgn < 0)
+    sel &= run.idx >= run.n_x
+    out[run.idx[sel] - run.n_x] = run.bnd[sel]
+    return out
 
 
 def _dominated(filt, theta, phi) -> bool:

@@ -88,7 +88,7 @@ class IpoptSolver:
         solver = self.build(nlp, option_set, max_iter)
         args = dict(x0=data.x0, p=data.p, lbx=data.lbx, ubx=data.ubx, lbg=data.lbg,
                     ubg=data.ubg)
-        if warm is not None and warm.lam_g is not None:
+        if warm is not None and warm.lam_g is not None and warm.lam_x is not None:
             args.update(lam_g0=warm.lam_g, lam_x0=warm.lam_x)
         sol = solver(**args)
         stats = solver.stats()

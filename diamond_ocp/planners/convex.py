@@ -34,12 +34,20 @@ def convex_limits(problem):
     return tuple(lim for lim in active_limits(problem.limits) if lim.order <= 2)
 
 
-def initial_b(dyn, grid: np.ndarray, limits) -> np.ndarray:
-    """A cheap starting guess: a fraction of the MPVC, tapered to 0 at both ends."""
-    m = mpvc(dyn.at(grid), limits)
+def initial_b(dyn, grid: np.ndarray, limits, nodes=None) -> np.ndarray:
+    """A cheap starting guess: a fraction of the MPVC, tapered to 0 at both ends (nodes:
+    the coefficients at the grid, when already evaluated)."""
+    m = mpvc(dyn.at(grid) if nodes is None else nodes, limits)
     b = np.minimum(m.sd_max**2, 1e3)
     taper = np.sin(np.pi * grid / grid[-1]) ** 2
     return (0.25 * np.min(b[1:-1]) + 1e-3) * taper
+
+
+def _every_other(c, start: int):
+    """The Coefficients of every other point of c, from ``start``."""
+    from ..coefficients import BASE_FIELDS, Coefficients
+
+    return Coefficients(c.s[start::2], **{k: getattr(c, k)[start::2] for k in BASE_FIELDS})
 
 
 def backoff_factors(check, limits, n_intervals: int, factors: dict) -> dict | None:
@@ -73,12 +81,14 @@ def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True) 
     solvers = solvers or Solvers()
     dyn = dyn or PathDynamics(problem)
     limits = convex_limits(problem)
-    check_static(dyn, limits)
     grid = make_grid(dyn.path, N)
     nlp = solvers.convex_nlp(N, rows.shapes(limits))
-    nodes = dyn.at(grid)
-    mids = dyn.at(grid[:-1] + 0.5 * np.diff(grid))
-    guess = guess_from_nodes(grid, initial_b(dyn, grid, limits))
+    # the model at the nodes and midpoints: the static check there (the NLP's own points,
+    # where its rows would be infeasible), the starting guess and the NLP's parameters
+    both = dyn.at(np.sort(np.concatenate([grid, grid[:-1] + 0.5 * np.diff(grid)])))
+    check_static(dyn, limits, both)
+    nodes, mids = _every_other(both, 0), _every_other(both, 1)
+    guess = guess_from_nodes(grid, initial_b(dyn, grid, limits, nodes))
     option_set = "convex" if backoff else "convex_start"
     factors: dict = {}
     rounds = 0

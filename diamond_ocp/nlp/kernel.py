@@ -1,0 +1,525 @@
+"""The per-iteration linear algebra of the fast solver (nlp/fast.py), in C.
+
+One interior-point iteration needs, besides the function evaluations: Σ and the weights
+of the inequality rows, the banded Newton matrix assembled from the block Hessians and
+Jacobians, its factorisation, and the Newton step for given complementarity targets,
+recovered for every unknown, slack and multiplier. Done from Python with numpy these are
+some hundred small array operations per iteration (~1 ms at N = 200); here one call each.
+
+The data live in numpy arrays owned by fast._Run; ``Workspace`` is a C struct of pointers to
+them, filled once per solve, so that a call passes one pointer. The formulas are those of
+fast._Run (its docstrings), which keeps a numpy version of each for the tests.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from functools import lru_cache
+
+import numpy as np
+
+MAX_BLOCKS = 4
+
+_C = r"""
+#include <math.h>
+#include <string.h>
+#define NB 4
+
+typedef struct {
+    long long n_x, n_g, nv, nterm, n_kkt, m, nb;
+    const long long *idx; const double *sgn;
+    const long long *pos_x, *pos_e, *free_idx, *diag_free, *diag_fixed, *diag_e;
+    long long n_free, n_fixed, n_e;
+    const unsigned char *eq, *ineq, *fixed;
+    long long ncopy[NB], R[NB], nnzJ[NB], nnzH[NB], npair[NB];
+    const long long *J_row[NB], *J_var[NB], *row[NB], *flatH[NB], *flatE[NB], *flatP[NB];
+    const long long *pp[NB], *pq[NB], *pr[NB];
+    double *J[NB], *H[NB], *Drow[NB];
+    /* the block functions (compiled.py's column loops) and their buffers */
+    void *fj[NB], *fo[NB], *fh[NB];
+    long long nz[NB], nq[NB], ngrad[NB];
+    const long long *var[NB], *G_var[NB];
+    const double *q[NB], *d_blk[NB], *dJ[NB];
+    double *zb[NB], *rows[NB], *lam[NB], *gob[NB], *fob[NB];
+    double d_f;
+    double *bnd;
+    double *v, *y, *w, *gap, *g, *grad, *Jty, *b_eq;
+    double *K, *A, *tiny, *sig, *sig_s, *D, *inv_gap, *inv_sig_s;
+    double *rhs, *sol, *res, *tx, *tg, *rb, *c;
+    double *dv, *dy, *dw, *dgap, *mu;
+    double pivot_rel, refine_tol, slack_move;
+    long long refine;
+} WS;
+
+int band_ldl(long long n, long long m, double* A, const double* tiny, long long* neg);
+typedef int (*colfun)(long long, const double**, const long long*, double**, const long long*);
+
+/* f and g (scaled) at x; with derivs also the Jacobians (scaled), the objective gradient and
+   Jᵀy, with hess the Lagrangian Hessians at the multipliers y, and the gaps of v. Returns 0,
+   or the failing block function's code. */
+int ws_evaluate(WS* s, const double* x, double* g, double* f, int derivs, int hess)
+{
+    long long b, c, j, k, r;
+    double total = 0.0;
+    for (b = 0; b < s->nb; ++b) {
+        long long nc = s->ncopy[b], nz = s->nz[b], R = s->R[b], nJ = s->nnzJ[b];
+        const long long* restrict var = s->var[b];
+        const long long* restrict row = s->row[b];
+        const double* restrict d = s->d_blk[b];
+        double* restrict zb = s->zb[b];
+        double* restrict rows = s->rows[b];
+        const double* in[4];
+        long long in_st[4];
+        double* out[2];
+        long long out_st[2];
+        int flag;
+        for (k = 0; k < nc * nz; ++k) zb[k] = x[var[k]];
+        in[0] = zb; in_st[0] = nz; in[1] = s->q[b]; in_st[1] = s->nq[b];
+        out[0] = rows; out_st[0] = R; out[1] = derivs ? s->J[b] : 0; out_st[1] = nJ;
+        flag = ((colfun)s->fj[b])(nc, in, in_st, out, out_st);
+        if (flag) return flag;
+        for (k = 0; k < nc * R; ++k) g[row[k]] = rows[k] * d[k];
+        if (derivs) {
+            double* restrict J = s->J[b];
+            const double* restrict dJ = s->dJ[b];
+            for (k = 0; k < nc * nJ; ++k) J[k] *= dJ[k];
+        }
+        if (s->fo[b]) {
+            out[0] = s->fob[b]; out_st[0] = 1;
+            out[1] = derivs ? s->gob[b] : 0; out_st[1] = s->ngrad[b];
+            flag = ((colfun)s->fo[b])(nc, in, in_st, out, out_st);
+            if (flag) return flag;
+            for (c = 0; c < nc; ++c) total += s->fob[b][c];
+        }
+        if (hess) {
+            double* restrict lam = s->lam[b];
+            for (k = 0; k < nc * R; ++k) lam[k] = s->y[row[k]] * d[k];
+            in[2] = lam; in_st[2] = R; in[3] = &s->d_f; in_st[3] = 0;
+            out[0] = s->H[b]; out_st[0] = s->nnzH[b];
+            flag = ((colfun)s->fh[b])(nc, in, in_st, out, out_st);
+            if (flag) return flag;
+        }
+    }
+    *f = s->d_f * total;
+    if (derivs) {
+        double* restrict grad = s->grad;
+        double* restrict Jty = s->Jty;
+        memset(grad, 0, s->n_x * sizeof(double));
+        memset(Jty, 0, s->n_x * sizeof(double));
+        for (b = 0; b < s->nb; ++b) {
+            long long nc = s->ncopy[b], nJ = s->nnzJ[b];
+            if (s->fo[b]) {
+                const long long* restrict gv = s->G_var[b];
+                const double* restrict go = s->gob[b];
+                for (k = 0; k < nc * s->ngrad[b]; ++k) grad[gv[k]] += go[k] * s->d_f;
+            }
+            {
+                const long long* restrict Jr = s->J_row[b];
+                const long long* restrict Jv = s->J_var[b];
+                const double* restrict J = s->J[b];
+                for (k = 0; k < nc * nJ; ++k) Jty[Jv[k]] += J[k] * s->y[Jr[k]];
+            }
+        }
+        for (k = 0; k < s->nterm; ++k)
+            s->gap[k] = s->sgn[k] * (s->v[s->idx[k]] - s->bnd[k]);
+    }
+    (void)j; (void)r;
+    return 0;
+}
+
+/* Ipopt's error pieces at the current point: out = (dual, primal, complementarity - mu
+   max, sum |y|, sum w) */
+void ws_errors(WS* s, double mu, double* out)
+{
+    long long i, k, n_x = s->n_x, n_g = s->n_g;
+    double dual = 0.0, primal = 0.0, comp = 0.0, ysum = 0.0, wsum = 0.0;
+    double* restrict rd = s->rb;   /* scratch (nv) */
+    memset(rd, 0, s->nv * sizeof(double));
+    for (k = 0; k < s->nterm; ++k) {
+        rd[s->idx[k]] -= s->sgn[k] * s->w[k];
+        { double cc = fabs(s->w[k] * s->gap[k] - mu); if (cc > comp) comp = cc; }
+        wsum += s->w[k];
+    }
+    for (i = 0; i < n_x; ++i) {
+        double a = s->fixed[i] ? 0.0 : fabs(rd[i] + s->grad[i] + s->Jty[i]);
+        if (a > dual) dual = a;
+    }
+    for (i = 0; i < n_g; ++i) {
+        double p;
+        ysum += fabs(s->y[i]);
+        if (s->ineq[i]) {
+            double a = fabs(rd[n_x + i] - s->y[i]);
+            if (a > dual) dual = a;
+            p = fabs(s->g[i] - s->v[n_x + i]);
+        } else p = s->eq[i] ? fabs(s->g[i] - s->b_eq[i]) : 0.0;
+        if (p > primal) primal = p;
+    }
+    out[0] = dual; out[1] = primal; out[2] = comp; out[3] = ysum; out[4] = wsum;
+}
+
+/* the filter's measures at the point v with constraint values g: theta = ||c||_1 and
+   phi = f - mu sum log(gap) (inf where a gap is not positive) */
+void ws_theta_phi(WS* s, const double* v, const double* g, double f, double mu, double* out)
+{
+    long long i, k;
+    double theta = 0.0, logs = 0.0;
+    int bad = 0;
+    for (i = 0; i < s->n_g; ++i) {
+        if (s->eq[i]) theta += fabs(g[i] - s->b_eq[i]);
+        else if (s->ineq[i]) theta += fabs(g[i] - v[s->n_x + i]);
+    }
+    for (k = 0; k < s->nterm; ++k) {
+        double gap = s->sgn[k] * (v[s->idx[k]] - s->bnd[k]);
+        if (!(gap > 0)) { bad = 1; break; }
+        logs += log(gap);
+    }
+    out[0] = theta;
+    out[1] = bad ? INFINITY : f - mu * logs;
+}
+
+/* v += ap dv, y += ay dy, w += ad dw; with clip > 0 each w[k] is then kept within
+   [mu / (clip gap), clip mu / gap] at the new gaps (which are recomputed) */
+void ws_update(WS* s, double ap, double ay, double ad, double mu, double clip)
+{
+    long long i, k;
+    for (i = 0; i < s->nv; ++i) s->v[i] += ap * s->dv[i];
+    for (i = 0; i < s->n_g; ++i) s->y[i] += ay * s->dy[i];
+    for (k = 0; k < s->nterm; ++k) {
+        double wk = s->w[k] + ad * s->dw[k];
+        double vk = s->v[s->idx[k]], bk = s->bnd[k];
+        double floor = s->slack_move * (fabs(bk) > 1.0 ? fabs(bk) : 1.0);
+        s->gap[k] = s->sgn[k] * (vk - bk);
+        /* a gap lost in the digits of its bound: the bound moves out a little (Ipopt's
+           slack_move), so that the gap stays positive */
+        if (s->gap[k] < floor) {
+            s->bnd[k] = vk - s->sgn[k] * floor;
+            s->gap[k] = s->sgn[k] * (vk - s->bnd[k]);
+        }
+        if (clip > 0) {
+            double lo = mu / (clip * s->gap[k]), hi = clip * mu / s->gap[k];
+            wk = wk < lo ? lo : (wk > hi ? hi : wk);
+        }
+        s->w[k] = wk;
+    }
+}
+void band_solve(long long n, long long m, const double* A, double* b);
+void band_matvec(long long n, long long m, const double* A, const double* x, double* y);
+
+/* sig = sum over bound terms of w/gap; the inequality weights; the band matrix K; its
+   factorisation A. Returns the factorisation's status; *neg its negative pivots. */
+int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
+{
+    /* locals for every pointer: the stores into K would otherwise make the compiler reload
+       the struct's fields in every iteration (they might alias) */
+    long long i, k, b, t, c, w = s->m + 1, size = s->n_kkt * w;
+    long long nterm = s->nterm, n_x = s->n_x, n_g = s->n_g, n_kkt = s->n_kkt, m = s->m;
+    const long long* restrict idx = s->idx;
+    const unsigned char* restrict ineq = s->ineq;
+    const double* restrict wv = s->w;
+    const double* restrict gap = s->gap;
+    double* restrict inv_gap = s->inv_gap;
+    double* restrict sig = s->sig;
+    double* restrict sig_s = s->sig_s;
+    double* restrict inv_sig_s = s->inv_sig_s;
+    double* restrict D = s->D;
+    double* restrict K = s->K;
+    double* restrict tiny = s->tiny;
+    /* reciprocals once: divisions are the costly operation of this code */
+    memset(sig, 0, s->nv * sizeof(double));
+    for (k = 0; k < nterm; ++k) {
+        inv_gap[k] = 1.0 / gap[k];
+        sig[idx[k]] += wv[k] * inv_gap[k];
+    }
+    for (i = 0; i < n_g; ++i) {
+        if (ineq[i]) {
+            double sg = sig[n_x + i] + delta_w;
+            sig_s[i] = sg;
+            inv_sig_s[i] = 1.0 / sg;
+            D[i] = delta_c > 0 ? sg / (1.0 + delta_c * sg) : sg;  /* 1/(1/sg + dc) */
+        } else { sig_s[i] = 1.0; inv_sig_s[i] = 1.0; D[i] = 0.0; }
+    }
+    memset(K, 0, (size + 1) * sizeof(double));
+    for (b = 0; b < s->nb; ++b) {
+        long long nc = s->ncopy[b], R = s->R[b], nJ = s->nnzJ[b], nH = s->nnzH[b],
+                  np_ = s->npair[b];
+        const long long* restrict row = s->row[b];
+        const long long* restrict fH = s->flatH[b];
+        const long long* restrict fE = s->flatE[b];
+        const long long* restrict fP = s->flatP[b];
+        const long long* restrict pp = s->pp[b];
+        const long long* restrict pq = s->pq[b];
+        const long long* restrict pr = s->pr[b];
+        const double* restrict H = s->H[b];
+        const double* restrict J = s->J[b];
+        double* restrict Drow = s->Drow[b];
+        for (k = 0; k < nc * R; ++k) Drow[k] = D[row[k]];
+        for (k = 0; k < nc * nH; ++k) K[fH[k]] += H[k];
+        for (k = 0; k < nc * nJ; ++k) K[fE[k]] += J[k];
+        for (c = 0; c < nc; ++c) {
+            const double* restrict Jc = J + c * nJ;
+            const double* restrict Dc = Drow + c * R;
+            const long long* restrict fc = fP + c * np_;
+            for (t = 0; t < np_; ++t) K[fc[t]] += Dc[pr[t]] * Jc[pp[t]] * Jc[pq[t]];
+        }
+    }
+    {
+        const long long* restrict df = s->diag_free;
+        const long long* restrict fi = s->free_idx;
+        for (k = 0; k < s->n_free; ++k) K[df[k]] += sig[fi[k]] + delta_w;
+        for (k = 0; k < s->n_fixed; ++k) K[s->diag_fixed[k]] = 1.0;
+        for (k = 0; k < s->n_e; ++k) K[s->diag_e[k]] -= delta_c;
+    }
+    /* pivot floors: pivot_rel times the largest entry of each row */
+    for (i = 0; i < n_kkt; ++i) tiny[i] = 0.0;
+    for (i = 0; i < n_kkt; ++i) {
+        const double* restrict Ki = K + i * w;
+        double ti = tiny[i];
+        for (t = 0; t <= m && t <= i; ++t) {
+            double a = fabs(Ki[t]);
+            if (a > ti) ti = a;
+            if (a > tiny[i - t]) tiny[i - t] = a;
+        }
+        tiny[i] = ti > tiny[i] ? ti : tiny[i];
+    }
+    for (i = 0; i < n_kkt; ++i) tiny[i] *= s->pivot_rel;
+    for (i = 0; i < size; ++i) if (!isfinite(K[i])) return -2;   /* NaN or inf in K */
+    memcpy(s->A, K, size * sizeof(double));
+    return band_ldl(n_kkt, m, s->A, tiny, neg);
+}
+
+/* the constraint residuals: g_E - b_E, g_I - s, 0 elsewhere (into out) */
+void ws_residual(WS* s, const double* v, const double* g, double* out)
+{
+    long long i;
+    for (i = 0; i < s->n_g; ++i)
+        out[i] = s->eq[i] ? g[i] - s->b_eq[i] : (s->ineq[i] ? g[i] - v[s->n_x + i] : 0.0);
+}
+
+/* the Newton step for the targets mu (nterm) and the constraint residuals c (n_g; computed
+   at the current point unless use_c): dv, dy, dw, dgap */
+void ws_direction(WS* s, int use_c)
+{
+    long long i, k, b, r, n_x = s->n_x, n_g = s->n_g, n_kkt = s->n_kkt, nterm = s->nterm;
+    const long long* restrict idx = s->idx;
+    const double* restrict sgn = s->sgn;
+    const double* restrict mu = s->mu;
+    const double* restrict inv_gap = s->inv_gap;
+    const double* restrict inv_sig_s = s->inv_sig_s;
+    const double* restrict D = s->D;
+    const double* restrict y = s->y;
+    const unsigned char* restrict ineq = s->ineq;
+    const unsigned char* restrict eq = s->eq;
+    const unsigned char* restrict fixed = s->fixed;
+    const long long* restrict pos_x = s->pos_x;
+    const long long* restrict pos_e = s->pos_e;
+    double* restrict rb = s->rb;
+    double* restrict c = s->c;
+    double* restrict tg = s->tg;
+    double* restrict tx = s->tx;
+    double* restrict rhs = s->rhs;
+    double* restrict sol = s->sol;
+    double* restrict res = s->res;
+    double* restrict dv = s->dv;
+    double* restrict dy = s->dy;
+    double scale, err;
+    memset(rb, 0, s->nv * sizeof(double));
+    for (k = 0; k < nterm; ++k) rb[idx[k]] += sgn[k] * mu[k] * inv_gap[k];
+    if (!use_c) ws_residual(s, s->v, s->g, c);
+    /* tg = D t_I, t_I = r_I + r_s / sig_s, r_I = -c, r_s = y + rb_s (inequality rows) */
+    for (i = 0; i < n_g; ++i)
+        tg[i] = ineq[i] ? D[i] * (-c[i] + (y[i] + rb[n_x + i]) * inv_sig_s[i]) : 0.0;
+    for (i = 0; i < n_x; ++i) tx[i] = rb[i] - s->grad[i] - s->Jty[i];
+    for (b = 0; b < s->nb; ++b) {
+        long long nnz = s->ncopy[b] * s->nnzJ[b];
+        const long long* restrict Jr = s->J_row[b];
+        const long long* restrict Jv = s->J_var[b];
+        const double* restrict J = s->J[b];
+        for (k = 0; k < nnz; ++k) tx[Jv[k]] += J[k] * tg[Jr[k]];
+    }
+    for (i = 0; i < n_x; ++i) rhs[pos_x[i]] = fixed[i] ? 0.0 : tx[i];
+    for (i = 0; i < n_g; ++i) if (eq[i]) rhs[pos_e[i]] = -c[i];
+    /* solve with iterative refinement against K */
+    scale = 0.0;
+    for (i = 0; i < n_kkt; ++i) { double a = fabs(rhs[i]); if (a > scale) scale = a; }
+    scale = s->refine_tol * (1.0 + scale);
+    memcpy(sol, rhs, n_kkt * sizeof(double));
+    band_solve(n_kkt, s->m, s->A, sol);
+    for (r = 0; r < s->refine; ++r) {
+        band_matvec(n_kkt, s->m, s->K, sol, res);
+        err = 0.0;
+        for (i = 0; i < n_kkt; ++i) {
+            res[i] = rhs[i] - res[i];
+            if (fabs(res[i]) > err) err = fabs(res[i]);
+        }
+        if (!(err > scale)) break;
+        band_solve(n_kkt, s->m, s->A, res);
+        for (i = 0; i < n_kkt; ++i) sol[i] += res[i];
+    }
+    for (i = 0; i < n_x; ++i) dv[i] = fixed[i] ? 0.0 : sol[pos_x[i]];
+    /* J dx into dy, then the multipliers and slacks of every row */
+    memset(dy, 0, n_g * sizeof(double));
+    for (b = 0; b < s->nb; ++b) {
+        long long nnz = s->ncopy[b] * s->nnzJ[b];
+        const long long* restrict Jr = s->J_row[b];
+        const long long* restrict Jv = s->J_var[b];
+        const double* restrict J = s->J[b];
+        for (k = 0; k < nnz; ++k) dy[Jr[k]] += J[k] * dv[Jv[k]];
+    }
+    for (i = 0; i < n_g; ++i) {
+        if (ineq[i]) {
+            double r_s = y[i] + rb[n_x + i];
+            double t_I = -c[i] + r_s * inv_sig_s[i];
+            double dyi = D[i] * (dy[i] - t_I);
+            dy[i] = dyi;
+            dv[n_x + i] = (r_s + dyi) * inv_sig_s[i];
+        } else {
+            dy[i] = eq[i] ? sol[pos_e[i]] : 0.0;
+            dv[n_x + i] = 0.0;
+        }
+    }
+    {
+        const double* restrict wv = s->w;
+        const double* restrict gap = s->gap;
+        double* restrict dgap = s->dgap;
+        double* restrict dw = s->dw;
+        for (k = 0; k < nterm; ++k) {
+            dgap[k] = sgn[k] * dv[idx[k]];
+            dw[k] = (mu[k] - wv[k] * gap[k] - wv[k] * dgap[k]) * inv_gap[k];
+        }
+    }
+}
+
+/* fraction to the boundary: the largest steps <= 1 keeping gap + a dgap >= (1-tau) gap
+   and w + a dw >= (1-tau) w */
+void ws_alphas(WS* s, double tau, double* ap, double* ad)
+{
+    long long k;
+    double a = 1.0, d = 1.0;
+    for (k = 0; k < s->nterm; ++k) {
+        if (s->dgap[k] < 0) { double x = -tau * s->gap[k] / s->dgap[k]; if (x < a) a = x; }
+        if (s->dw[k] < 0) { double x = -tau * s->w[k] / s->dw[k]; if (x < d) d = x; }
+    }
+    *ap = a; *ad = d;
+}
+"""
+
+_PTR_FIELDS = ("idx", "sgn", "pos_x", "pos_e", "free_idx", "diag_free", "diag_fixed",
+               "diag_e")
+_BLOCK_PTRS = ("J_row", "J_var", "row", "flatH", "flatE", "flatP", "pp", "pq", "pr")
+_BLOCK_FUNS = ("fj", "fo", "fh")
+_BLOCK_SIZES = ("ncopy", "R", "nnzJ", "nnzH", "npair")
+_BLOCK_SIZES_2 = ("nz", "nq", "ngrad")
+_BLOCK_INDEX = ("var", "G_var")
+_BLOCK_DATA = ("q", "d_blk", "dJ", "zb", "rows", "lam", "gob", "fob")
+_STATE = ("v", "y", "w", "gap", "g", "grad", "Jty", "b_eq", "K", "A", "tiny", "sig",
+          "sig_s", "D", "inv_gap", "inv_sig_s", "rhs", "sol", "res", "tx", "tg", "rb", "c", "dv", "dy", "dw",
+          "dgap", "mu")
+
+_P = ctypes.c_void_p
+_L = ctypes.c_longlong
+
+
+class Workspace(ctypes.Structure):
+    _fields_ = ([(k, _L) for k in ("n_x", "n_g", "nv", "nterm", "n_kkt", "m", "nb")]
+                + [(k, _P) for k in ("idx", "sgn", "pos_x", "pos_e", "free_idx",
+                                     "diag_free", "diag_fixed", "diag_e")]
+                + [(k, _L) for k in ("n_free", "n_fixed", "n_e")]
+                + [(k, _P) for k in ("eq", "ineq", "fixed")]
+                + [(k, _L * MAX_BLOCKS) for k in ("ncopy", "R", "nnzJ", "nnzH", "npair")]
+                + [(k, _P * MAX_BLOCKS) for k in _BLOCK_PTRS]
+                + [(k, _P * MAX_BLOCKS) for k in ("J", "H", "Drow")]
+                + [(k, _P * MAX_BLOCKS) for k in _BLOCK_FUNS]
+                + [(k, _L * MAX_BLOCKS) for k in _BLOCK_SIZES_2]
+                + [(k, _P * MAX_BLOCKS) for k in _BLOCK_INDEX + _BLOCK_DATA]
+                + [("d_f", ctypes.c_double), ("bnd", _P)]
+                + [(k, _P) for k in _STATE]
+                + [("pivot_rel", ctypes.c_double), ("refine_tol", ctypes.c_double),
+                   ("slack_move", ctypes.c_double), ("refine", _L)])
+
+
+@lru_cache(maxsize=1)
+def compiled_library():
+    """The kernel's CompiledLibrary (band LDLᵀ and the iteration's linear algebra)."""
+    from ..compiled import CompiledLibrary
+    from .band import C_SOURCE
+
+    return CompiledLibrary("diamond_kernel", [], extra_c=C_SOURCE + _C)
+
+
+@lru_cache(maxsize=1)
+def library():
+    """The iteration's C functions by name, or None without a compiler."""
+    lib = compiled_library()
+    if not lib.compiled:
+        return None
+    out = {}
+    for name, args, res in (
+            ("ws_prepare", [ctypes.POINTER(Workspace), ctypes.c_double, ctypes.c_double,
+                            ctypes.POINTER(_L)], ctypes.c_int),
+            ("ws_direction", [ctypes.POINTER(Workspace), ctypes.c_int], None),
+            ("ws_residual", [ctypes.POINTER(Workspace), _P, _P, _P], None),
+            ("ws_alphas", [ctypes.POINTER(Workspace), ctypes.c_double,
+                           ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)],
+             None),
+            ("ws_evaluate", [ctypes.POINTER(Workspace), _P, _P, ctypes.POINTER(ctypes.c_double),
+                             ctypes.c_int, ctypes.c_int], ctypes.c_int),
+            ("ws_errors", [ctypes.POINTER(Workspace), ctypes.c_double, _P], None),
+            ("ws_update", [ctypes.POINTER(Workspace), ctypes.c_double, ctypes.c_double,
+                           ctypes.c_double, ctypes.c_double, ctypes.c_double], None),
+            ("ws_theta_phi", [ctypes.POINTER(Workspace), _P, _P, ctypes.c_double,
+                              ctypes.c_double, _P], None)):
+        f = lib.symbol(name)
+        f.argtypes, f.restype = args, res
+        out[name] = f
+    return out
+
+
+def address(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: float,
+         refine: int, refine_tol: float, slack_move: float) -> list:
+    """Point the struct at the arrays; returns the arrays it refers to (keep them alive)."""
+    keep = []
+
+    def ptr(a, dtype):
+        a = np.ascontiguousarray(a, dtype=dtype)
+        keep.append(a)
+        return a.ctypes.data
+
+    for k, v in sizes.items():
+        setattr(ws, k, int(v))
+    for k in _PTR_FIELDS:
+        setattr(ws, k, ptr(arrays[k], np.float64 if k == "sgn" else np.int64))
+    for k in ("eq", "ineq", "fixed"):
+        setattr(ws, k, ptr(arrays[k], np.uint8))
+    for b, blk in enumerate(blocks):
+        for k in _BLOCK_SIZES + _BLOCK_SIZES_2:
+            getattr(ws, k)[b] = int(blk[k])
+        for k in _BLOCK_PTRS + _BLOCK_INDEX:
+            getattr(ws, k)[b] = ptr(blk[k], np.int64) if blk[k] is not None else 0
+        for k in _BLOCK_FUNS:
+            getattr(ws, k)[b] = blk[k] or 0
+        for k in ("J", "H", "Drow") + _BLOCK_DATA:
+            a = blk[k]
+            if a is None:
+                getattr(ws, k)[b] = 0
+                continue
+            assert a.flags.c_contiguous and a.dtype == np.float64, k
+            keep.append(a)
+            getattr(ws, k)[b] = a.ctypes.data
+    bnd = arrays["bnd"]
+    assert bnd.flags.c_contiguous and bnd.dtype == np.float64
+    keep.append(bnd)
+    ws.bnd = bnd.ctypes.data  # written: a bound moves where its gap is lost in its digits
+    for k in _STATE:
+        a = arrays[k]
+        assert a.flags.c_contiguous and a.dtype == np.float64, k
+        keep.append(a)
+        setattr(ws, k, a.ctypes.data)
+    ws.pivot_rel = pivot_rel
+    ws.refine = refine
+    ws.refine_tol = refine_tol
+    ws.slack_move = slack_move
+    return keep
