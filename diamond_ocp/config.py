@@ -80,7 +80,9 @@ class PathSpec:
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """method; N grid intervals; max_iter of the NLP solver; nlp_solver "fast" or "ipopt".
+    """method; N the starting grid intervals; tol the relative error of the traversal time
+    the user accepts (the grid is refined until the estimate is below it; None: no
+    refinement, N is the grid); max_iter of the NLP solver; nlp_solver "fast" or "ipopt".
     ``method_given``: False where the method is the default derived from the limits (a
     changed config derives it again)."""
 
@@ -88,6 +90,7 @@ class SolverOptions:
     N: int = 200
     max_iter: int = 3000
     nlp_solver: str = "fast"
+    tol: float | None = 1e-4
     method_given: bool = field(default=True, compare=False, repr=False)
 
 
@@ -276,7 +279,7 @@ def problem_from_dict(data: Any, source: str | None = None) -> Problem:
     path = _path(_mapping(data["path"], "path"))
 
     sv = _mapping(data.get("solver") or {}, "solver")
-    _check_keys(sv, "solver", ("method", "N", "max_iter", "nlp_solver"))
+    _check_keys(sv, "solver", ("method", "N", "max_iter", "nlp_solver", "tol"))
     default_method = "jerk" if limits.jerk_max is not None else "convex"
     given = sv.get("method") is not None
     method = check_method(sv["method"] if given else default_method, "solver.method")
@@ -286,11 +289,18 @@ def problem_from_dict(data: Any, source: str | None = None) -> Problem:
     if nlp_solver not in NLP_SOLVERS:
         raise ConfigError(f"solver.nlp_solver = {nlp_solver!r}: unknown NLP solver (allowed: "
                           f"{', '.join(NLP_SOLVERS)})")
+    tol = sv.get("tol", DEFAULT_TOL)
+    if tol is not None:
+        tol = _number(tol, "solver.tol", "positive")
+        if not tol < MAX_TOL:
+            raise ConfigError(f"solver.tol = {tol:g}: must be below {MAX_TOL:g} (a relative "
+                              "error of the traversal time; null: no grid refinement)")
     solver = SolverOptions(
         method=method,
         N=check_N(sv.get("N", 200), "solver.N"),
         max_iter=_integer(sv.get("max_iter", 3000), "solver.max_iter", 1),
         nlp_solver=nlp_solver,
+        tol=tol,
         method_given=given,
     )
     ov = _mapping(data.get("output") or {}, "output")
@@ -308,11 +318,14 @@ def check_method(method: Any, key: str = "method") -> str:
 
 
 MIN_N = 10  # two grid intervals per path segment at least
+DEFAULT_TOL = 1e-4  # relative error of the traversal time accepted by default
+MAX_TOL = 0.1       # a larger "tolerance" would not be one
 
 
 def check_N(N: Any, key: str = "N") -> int:
     """Grid intervals: a whole number ≥ MIN_N (two per path segment)."""
-    N = _integer(N, key, 1)
+    if isinstance(N, bool) or not isinstance(N, int):
+        raise ConfigError(f"{key} = {N!r}: must be a whole number")
     if N < MIN_N:
         raise ConfigError(f"{key} = {N!r}: must be at least {MIN_N} (two grid intervals per "
                           "path segment)")

@@ -32,7 +32,7 @@ from .test_cli import write_config
     (lambda d: d["robot"].update(l1="0.25 m"), 2, "robot.l1 = '0.25 m': must be a number"),
     (lambda d: d["robot"].update(I_arm=0), 2, "robot.I_arm = 0: must be positive"),
     (lambda d: d["limits"].update(jerk_max=-1000), 2, "limits.jerk_max = -1000: must be positive"),
-    (lambda d: d["solver"].update(N=0), 2, "solver.N = 0: must be at least 1"),
+    (lambda d: d["solver"].update(N=0), 2, "solver.N = 0: must be at least 10"),
     (lambda d: d["solver"].update(N=7), 2, "solver.N = 7: must be at least 10"),
 ])
 def test_cli_failures(tmp_path, capsys, edit, status, fragment):
