@@ -13,12 +13,13 @@ from __future__ import annotations
 
 from functools import cached_property, lru_cache
 
+import casadi as ca
 import numpy as np
 
 from .config import Problem
 from .errors import PathError
 from .evaluate import model_functions
-from .model import DiamondModel, robot_vector
+from .model import DiamondModel, generic_model, robot_vector
 from .path import Path, build_path
 
 # Share of the grid intervals each corner gets, whatever its size: the coefficients vary on
@@ -156,10 +157,6 @@ class PathDynamics:
     def terms(self):
         """CasADi Function s -> (f, f_s, f_ss, q, q_s, q_ss, a2, a1, a0), each (2, 1), with
         the path symbolic too (for an independent time-domain transcription in the tests)."""
-        import casadi as ca
-
-        from .model import generic_model
-
         s = ca.SX.sym("s")
         f, f_s, f_ss, f_sss = self.path.casadi_function()(s)
         out = generic_model().path_terms(ca.vertcat(f, f_s, f_ss, f_sss), ca.DM(self.robot))

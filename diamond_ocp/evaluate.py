@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+from .compiled import CompiledLibrary
+from .model import generic_model
+
 
 class ModelFunctions:
     """path_terms(F, robot) -> [q, q_s, q_ss, a2, a1, a0] each (n, 2);
@@ -17,9 +20,6 @@ class ModelFunctions:
     F: (n, 8) the path point and its first three s-derivatives; robot: (11,)."""
 
     def __init__(self):
-        from .compiled import CompiledLibrary
-        from .model import generic_model
-
         g = generic_model()
         lib = CompiledLibrary("diamond_model", [g.path_terms, g.path_terms_3, g.conditioning])
         self.compiled = lib.compiled

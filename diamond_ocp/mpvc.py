@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .coefficients import Coefficients
+from .errors import InfeasibleError
 
 A2_ZERO = 1e-12  # |α| below this (in the row's units) counts as a zero-inertia point (eq. 7)
 BISECTION_STEPS = 60  # halvings of b's bracket where norm rows need bisection (2^-60 relative)
@@ -207,8 +208,6 @@ def mpvc(c: Coefficients, limits) -> MPVC:
 def check_static(dyn, limits, c: Coefficients | None = None) -> None:
     """Raise InfeasibleError where the motors cannot hold the robot at rest on the path:
     at the points of c (default the dense workspace-check grid)."""
-    from .errors import InfeasibleError
-
     c = dyn.fine if c is None else c
     _, ok = AccelerationRows.of(c, limits).b_max()
     if not np.all(ok):

@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
+import casadi as ca
 import numpy as np
 
 from .config import PathSpec
@@ -201,8 +202,6 @@ class Path:
 
     def casadi_function(self):
         """CasADi Function s -> (f, f_s, f_ss, f_sss), piecewise over the segments."""
-        import casadi as ca
-
         s = ca.SX.sym("s")
         outs = []
         for order in range(4):

@@ -8,9 +8,15 @@ place point costs only the evaluation and the solve.
 
 from __future__ import annotations
 
+from . import coefficients, evaluate, path
 from .config import Problem, check_method, check_N
 from .errors import ConfigError
+from .model import generic_model
 from .nlp.solvers import NLP_SOLVERS, Solvers
+from .planners.convex import plan_convex
+from .planners.jerk import plan_jerk
+from .planners.phase_plane import solve_phase_plane
+from .planners.phase_plane_jerk import solve_phase_plane_jerk
 from .result import Result
 
 
@@ -49,21 +55,16 @@ class Planner:
     def solve(self, problem: Problem, method: str | None = None,
               N: int | None = None) -> Result:
         """Plan ``problem`` (see solve())."""
-        from .planners.convex import solve_convex
-        from .planners.jerk import solve_jerk
-        from .planners.phase_plane import solve_phase_plane
-        from .planners.phase_plane_jerk import solve_phase_plane_jerk
-
-        method = check_method(method or problem.solver.method, "--method" if method else
-                              "solver.method")
+        key = "--method" if method else "solver.method"
+        method = check_method(method or problem.solver.method, key)
         N = check_N(N if N is not None else problem.solver.N, "--N" if N is not None else
                     "solver.N")
         if method == "convex":
-            return solve_convex(problem, N, solvers=self.solvers)
+            return plan_convex(problem, N, solvers=self.solvers)
         if method == "jerk":
             if problem.limits.jerk_max is None:
-                raise ConfigError("method 'jerk': needs limits.jerk_max")
-            return solve_jerk(problem, N, solvers=self.solvers)
+                raise ConfigError(f"{key} = 'jerk': needs limits.jerk_max")
+            return plan_jerk(problem, N, solvers=self.solvers)
         if problem.limits.jerk_max is not None:
             return solve_phase_plane_jerk(problem, N)
         return solve_phase_plane(problem, N)
@@ -82,9 +83,6 @@ def shared_planner(nlp_solver: str = "fast") -> Planner:
 def reset() -> None:
     """Forget the shared planners and everything cached on the way (model functions, paths,
     dense coefficients): the next solve builds everything again, as in a fresh process."""
-    from . import coefficients, evaluate, path
-    from .model import generic_model
-
     _shared.clear()
     coefficients._fine.cache_clear()
     evaluate.model_functions.cache_clear()

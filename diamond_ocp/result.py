@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import InfeasibleError, SolverError
 from .limits import active_limits, check_profile, every_limit
+from .profile import ConstantAccelerationProfile
 from .status import Status
 
 ACTIVE_TOL = 5e-3    # a limit counts as active where it is used to within 0.5 %
@@ -66,8 +67,6 @@ class Result:
     @property
     def impulsive_jerk(self) -> bool:
         """True where s̈ jumps between steps (the phase-plane profile without jerk limit)."""
-        from .profile import ConstantAccelerationProfile
-
         return isinstance(self.profile, ConstantAccelerationProfile)
 
     @property

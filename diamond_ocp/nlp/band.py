@@ -14,7 +14,6 @@ checks against the number of equality constraints.
 from __future__ import annotations
 
 import ctypes
-from functools import lru_cache
 
 import numpy as np
 
@@ -219,11 +218,6 @@ class BandKernel:
         return y
 
 
-@lru_cache(maxsize=1)
-def kernel() -> BandKernel:
-    from .kernel import compiled_library
-
-    return BandKernel(compiled_library())
 
 
 def _ldl_numpy(A, tiny):

@@ -27,8 +27,9 @@ import time
 
 import numpy as np
 
+from ..compiled import CompiledLibrary
 from ..status import Status
-from .band import kernel
+from . import kernel as K
 from .ipopt import Solution
 
 # Ipopt's defaults where the algorithm is Ipopt's (names as in its options)
@@ -57,8 +58,8 @@ SLACK_MOVE = 2.2e-16 ** 0.75  # Ipopt's slack_move: a gap kept at least this, re
 MODES = {
     "convex": {"mehrotra": True, "tol": 1e-11, "acceptable_tol": 1e-8},
     "convex_start": {"mehrotra": True, "tol": 1e-5, "acceptable_tol": 1e-4},
-    "jerk": {"mehrotra": False, "tol": 1e-10, "acceptable_tol": 1e-7, "mu_init": 1e-3},
-    "jerk_fallback": {"mehrotra": False, "tol": 1e-10, "acceptable_tol": 1e-7,
+    "jerk": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7, "mu_init": 1e-3},
+    "jerk_fallback": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7,
                       "mu_init": 1e-1},
 }
 ACCEPTABLE_ITER = 15     # iterations at the acceptable level before stopping there
@@ -279,12 +280,10 @@ class FastSolver:
         self._libs: dict = {}
         self._blocks: dict = {}
         self._kkts: dict = {}
-        self.band = kernel()
+        self.band = K.band()
 
     def _structure(self, nlp):
         if nlp.key not in self._blocks:
-            from ..compiled import CompiledLibrary
-
             kind = nlp.key[0]
             shapes_key = (kind,) + tuple(nlp.key[2:])
             if shapes_key not in self._libs:
@@ -343,8 +342,6 @@ class _Run:
     workspace (kernel.py) points to; they are updated in place."""
 
     def __init__(self, solver, kkt, ev, data, mode, max_iter):
-        from . import kernel as K
-
         self.kkt, self.ev, self.mode, self.max_iter = kkt, ev, mode, max_iter
         self.band = solver.band
         self.C = K.library()

@@ -15,7 +15,7 @@ from ..status import Status
 
 # Ipopt's tol is its scaled NLP error; the objective is the traversal time in seconds
 # (~0.1–1 s). The convex NLP needs 1e-14 to reach its optimum to ~1e-10 in T (at 1e-12
-# Ipopt stops ~5e-9 short); the jerk NLP reaches its optimum to ~1e-5 at 1e-10. The bounds
+# Ipopt stops ~5e-9 short); the jerk NLP needs 1e-11 for ~5e-10 (5e-8 at 1e-10). The bounds
 # are not relaxed (Ipopt's default relaxes them by 1e-8 relative, which moves T by ~1e-8):
 # Ipopt and the fast solver solve the same problem.
 BASE = {"tol": 1e-12, "acceptable_tol": 1e-9, "mu_strategy": "adaptive", "print_level": 0,
@@ -26,8 +26,8 @@ OPTION_SETS = {
     # the convex solve that only starts the jerk solve: moved by the jerk NLP afterwards
     "convex_start": {"mehrotra_algorithm": "yes", "tol": 1e-6, "acceptable_tol": 1e-4},
     # jerk: monotone barrier from a small initial value, from a start inside the limits
-    "jerk": {"tol": 1e-10, "mu_strategy": "monotone", "mu_init": 1e-3},
-    "jerk_fallback": {"tol": 1e-10, "mu_strategy": "adaptive"},
+    "jerk": {"tol": 1e-11, "mu_strategy": "monotone", "mu_init": 1e-3},
+    "jerk_fallback": {"tol": 1e-11, "mu_strategy": "adaptive"},
 }
 _STATUS = {
     "Solve_Succeeded": Status.OPTIMAL,

@@ -18,6 +18,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..compiled import CompiledLibrary
+from .band import C_SOURCE, BandKernel
+
 MAX_BLOCKS = 4
 
 _C = r"""
@@ -440,10 +443,13 @@ class Workspace(ctypes.Structure):
 @lru_cache(maxsize=1)
 def compiled_library():
     """The kernel's CompiledLibrary (band LDLᵀ and the iteration's linear algebra)."""
-    from ..compiled import CompiledLibrary
-    from .band import C_SOURCE
-
     return CompiledLibrary("diamond_kernel", [], extra_c=C_SOURCE + _C)
+
+
+@lru_cache(maxsize=1)
+def band() -> BandKernel:
+    """The band LDLᵀ and its helpers on numpy arrays."""
+    return BandKernel(compiled_library())
 
 
 @lru_cache(maxsize=1)

@@ -4,6 +4,7 @@ solvers, with the fast solver as the default and Ipopt as its fallback."""
 from __future__ import annotations
 
 from .convex import ConvexNLP
+from .fast import FastSolver
 from .ipopt import IpoptSolver, Solution
 from .jerk import JerkNLP
 
@@ -26,8 +27,6 @@ class Solvers:
     @property
     def fast(self):
         if self._fast is None:
-            from .fast import FastSolver
-
             self._fast = FastSolver()
         return self._fast
 

@@ -10,17 +10,20 @@ hold to everywhere.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 
-from ..coefficients import PathDynamics, make_grid
+from ..coefficients import BASE_FIELDS, Coefficients, PathDynamics, make_grid
 from ..limits import active_limits, check_profile
 from ..mpvc import check_static, mpvc
 from ..nlp import rows
 from ..nlp.convex import guess_from_nodes
+from ..nlp.solvers import Solvers
 from ..profile import LinearAccelerationProfile
 from ..result import Result, finish
+from . import refine
 
 BACKOFF_SAMPLES = 8
 BACKOFF_TOL = 2e-3
@@ -45,8 +48,6 @@ def initial_b(dyn, grid: np.ndarray, limits, nodes=None) -> np.ndarray:
 
 def _every_other(c, start: int):
     """The Coefficients of every other point of c, from ``start``."""
-    from ..coefficients import BASE_FIELDS, Coefficients
-
     return Coefficients(c.s[start::2], **{k: getattr(c, k)[start::2] for k in BASE_FIELDS})
 
 
@@ -70,18 +71,37 @@ def backoff_factors(check, limits, n_intervals: int, factors: dict) -> dict | No
     return out if moved else None
 
 
-def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True) -> Result:
-    """Time-optimal trajectory under every limit of order ≤ 2 (convex NLP).
+def plan_convex(problem, N: int, dyn=None, solvers=None) -> Result:
+    """The convex method to the configured accuracy: on the grid of N intervals, refined
+    (refine.py) until the estimated relative error of T is below solver.tol."""
+    t0 = time.perf_counter()
+    solvers = solvers or Solvers()
+    dyn = dyn or PathDynamics(problem)
+    grid = make_grid(dyn.path, N)
+    tol = problem.solver.tol
+    if tol is None:
+        return solve_convex(problem, N, dyn, solvers, grid=grid)
+    # the coarse solve only feeds the error estimate: no back-off, a looser tolerance
+    result, ref = refine.adaptive(
+        lambda g, coarse: solve_convex(problem, len(g) - 1, dyn, solvers, backoff=not coarse,
+                                       grid=g), grid, tol, N, keep=dyn.path.joints)
+    return dataclasses.replace(result, solve_time=time.perf_counter() - t0,
+                               info={**result.info, **ref.info(), "initial_N": N})
+
+
+def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True,
+                 grid=None) -> Result:
+    """Time-optimal trajectory under every limit of order ≤ 2 (convex NLP) on one grid
+    (default: make_grid's of N intervals).
 
     backoff=False is the solve of a starting guess (for the jerk method): no re-solves to
     make the limits hold between the nodes, and the looser option set "convex_start"."""
-    from ..nlp.solvers import Solvers
-
     t0 = time.perf_counter()
     solvers = solvers or Solvers()
     dyn = dyn or PathDynamics(problem)
     limits = convex_limits(problem)
-    grid = make_grid(dyn.path, N)
+    grid = make_grid(dyn.path, N) if grid is None else np.asarray(grid, dtype=float)
+    N = len(grid) - 1
     nlp = solvers.convex_nlp(N, rows.shapes(limits))
     # the model at the nodes and midpoints: the static check there (the NLP's own points,
     # where its rows would be infeasible), the starting guess and the NLP's parameters

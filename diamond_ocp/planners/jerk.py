@@ -10,7 +10,9 @@ pulling a trajectory far outside the jerk limit (where the convex solution is) b
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,8 +21,10 @@ from ..errors import ConfigError, InfeasibleError, SolverError
 from ..limits import active_limits, by_name
 from ..nlp import rows
 from ..nlp.jerk import CHECK_FRACTIONS
+from ..nlp.solvers import Solvers
 from ..profile import ConstantJerkProfile
 from ..result import Result, finish
+from . import refine
 from .convex import solve_convex
 
 START_TIME_SCALE = 2.0
@@ -77,26 +81,81 @@ def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
     return s, t
 
 
-def solve_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
-    """Time-optimal trajectory under every limit, the path jerk included."""
-    from ..nlp.solvers import Solvers
-
+def plan_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
+    """The jerk method to the configured accuracy: its time grid of N intervals refined
+    (refine.py) until the estimated relative error of T is below solver.tol."""
     t0 = time.perf_counter()
-    limits = active_limits(problem.limits)
-    jerk = by_name(limits, "jerk")
-    if jerk is None:
-        raise ConfigError("method 'jerk': needs limits.jerk_max")
     solvers = solvers or Solvers()
     dyn = dyn or PathDynamics(problem)
-    try:
-        convex = solve_convex(problem, N, dyn, solvers, backoff=False)
-    except (InfeasibleError, SolverError) as exc:
-        raise type(exc)(f"jerk: the convex starting solve failed: {exc}",
-                        result=exc.result) from None
-    J = jerk.bound
-    cp = convex.profile
-    grid, t_guess = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J,
-                              joints=dyn.path.joints[1:-1])
+    start = JerkStart.of(problem, N, dyn, solvers)
+    tol = problem.solver.tol
+    if tol is None:
+        result = solve_jerk_on(problem, start.grid, start, dyn, solvers)
+        return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
+    result, ref = refine.adaptive(
+        lambda g, coarse: solve_jerk_on(problem, g, start, dyn, solvers), start.grid, tol, N,
+        keep=start.grid[np.isin(start.grid, dyn.path.joints)])
+    return dataclasses.replace(result, solve_time=time.perf_counter() - t0,
+                               info={**result.info, **ref.info(), "initial_N": N})
+
+
+def solve_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
+    """Time-optimal trajectory under every limit, the path jerk included, on the time grid
+    of N intervals (no refinement)."""
+    t0 = time.perf_counter()
+    solvers = solvers or Solvers()
+    dyn = dyn or PathDynamics(problem)
+    start = JerkStart.of(problem, N, dyn, solvers)
+    result = solve_jerk_on(problem, start.grid, start, dyn, solvers)
+    return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class JerkStart:
+    """The convex solution that places the jerk grid and starts the jerk NLP: its profile,
+    the time grid of N intervals (s) and a dense map from s to its time."""
+
+    convex: Result
+    grid: np.ndarray
+    dense_s: np.ndarray
+    dense_t: np.ndarray
+
+    @classmethod
+    def of(cls, problem, N: int, dyn, solvers) -> "JerkStart":
+        jerk = by_name(active_limits(problem.limits), "jerk")
+        if jerk is None:
+            raise ConfigError("method 'jerk': needs limits.jerk_max")
+        try:
+            convex = solve_convex(problem, N, dyn, solvers, backoff=False)
+        except InfeasibleError as exc:
+            raise InfeasibleError(f"jerk: the convex starting solve failed: {exc}", s=exc.s,
+                                  result=exc.result) from None
+        except SolverError as exc:
+            raise SolverError(f"jerk: the convex starting solve failed: {exc}",
+                              result=exc.result) from None
+        cp = convex.profile
+        J = jerk.bound
+        grid, _ = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J,
+                            joints=dyn.path.joints[1:-1])
+        dense_t = np.linspace(0.0, cp.duration, 40 * N + 1)
+        dense_s = np.maximum.accumulate(cp.sample(dense_t)[0])
+        return cls(convex=convex, grid=grid, dense_s=dense_s, dense_t=dense_t)
+
+    def times(self, s: np.ndarray) -> np.ndarray:
+        """The convex solution's times at the path parameters s (increasing)."""
+        t = np.interp(s, self.dense_s, self.dense_t)
+        t[0], t[-1] = 0.0, self.convex.profile.duration
+        return np.maximum.accumulate(t)
+
+
+def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers) -> Result:
+    """The jerk NLP (nlp/jerk.py) on a grid of path parameters, started from the convex
+    solution at the same points, slowed down START_TIME_SCALE times."""
+    t0 = time.perf_counter()
+    limits = active_limits(problem.limits)
+    N = len(grid) - 1
+    cp = start.convex.profile
+    t_guess = start.times(grid)
     _, sd, sdd, _ = cp.sample(t_guess)
     h = np.diff(t_guess)
     s_check = cp.sample((t_guess[:-1, None] + h[:, None] * np.array(CHECK_FRACTIONS)).ravel())[0]
@@ -117,5 +176,6 @@ def solve_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
     profile = ConstantJerkProfile(s=grid, v=c, a=a, h=h)
     return finish("jerk", N, sol.status, profile, dyn, t0, message=sol.message,
                   iterations=sol.iterations, enforced=[lim.name for lim in limits],
-                  nlp_solver=sol.solver, objective=sol.f, convex_time=convex.traversal_time,
-                  convex_iterations=convex.iterations, attempts=attempts)
+                  nlp_solver=sol.solver, objective=sol.f,
+                  convex_time=start.convex.traversal_time,
+                  convex_iterations=start.convex.iterations, attempts=attempts)

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..coefficients import Coefficients, PathDynamics
+from ..errors import InfeasibleError
 from ..limits import active_limits
 from ..mpvc import A2_ZERO, AccelerationRows, b_cap, check_static
 from ..profile import ConstantAccelerationProfile
@@ -150,8 +151,6 @@ def phase_plane_curves(dyn: PathDynamics, steps: int,
 
 def solve_phase_plane(problem, N: int, dyn: PathDynamics | None = None) -> Result:
     """Time-optimal profile by phase-plane integration (no jerk limit, see module doc)."""
-    from ..errors import InfeasibleError
-
     t0 = time.perf_counter()
     dyn = dyn or PathDynamics(problem)
     limits = plane_limits(problem)

@@ -1,0 +1,135 @@
+"""Accuracy to a tolerance: the grid is refined where the discretisation error is, until the
+estimated relative error of the traversal time is below solver.tol (both NLP methods).
+
+The estimate is local Richardson extrapolation. A solve on the grid G and one on G's every
+other node (G/2, nested in G) give, on every interval K of G/2, the difference δ_K of the
+time the two spend on it; with the transcriptions' order p in Δs (ORDER), the error of G
+on K is δ_K / (2^p − 1). Where the sum of these exceeds tol·T, the intervals of G with the
+largest estimates are bisected, the problem is solved again, and the bisected intervals get
+new estimates from the difference of the two solves on them (the others keep theirs). The
+error concentrates where a limit switches, where the profile rides a curved limit curve
+and at the ends (the ramps from and to rest), so a few rounds of local bisection reach
+1e-4 where uniform refinement would need N ~ 800.
+
+The estimate is honest to the extent that the order holds locally: tests/test_refine.py
+compares it with the true error (the converged phase plane, a fine jerk solve) on tasks of
+different kinds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+ORDER = 2.0        # the transcriptions' order in Δs (measured 1.2–2.6 between doublings
+                   # of the convex grid, erratic where a switch crosses a node)
+MAX_ROUNDS = 4     # bisection rounds after the first estimate
+BUCKETS = 8        # refined grids grow by multiples of N/BUCKETS intervals, so that the
+                   # built NLPs of a few sizes serve every task
+SAFETY = 2.0       # the estimate reported and held to tol: the Richardson sum with order 2
+                   # times this (alone it undershot the true error by up to 2.2x on the
+                   # test tasks, where the order drops near switches)
+MARGIN = 0.5       # bisect until the predicted error is below MARGIN·tol ...
+GROWTH = 0.5       # ... but at most this share of the intervals per round
+
+
+@dataclass
+class Refinement:
+    """What the refinement did: the estimated relative error of T, the final number of
+    intervals, the bisection rounds, and the estimates per interval of the final grid."""
+
+    error_estimate: float
+    N: int
+    rounds: int
+    local: np.ndarray
+
+    def info(self) -> dict:
+        return {"error_estimate": self.error_estimate, "refinement_rounds": self.rounds,
+                "final_N": self.N}
+
+
+def coarse_of(grid: np.ndarray, keep=()) -> np.ndarray:
+    """A grid nested in grid with every interval made of two (or three) of grid's (G/2):
+    between the nodes at the parameters ``keep`` (the segment joints, and the ends) every
+    other node, the last coarse interval of a stretch with an odd count spanning three.
+    A stretch of one interval stays one (it has no estimate of its own then)."""
+    fixed = np.flatnonzero(np.isin(grid, np.asarray(keep)) if len(keep) else [])
+    fixed = np.unique(np.concatenate([[0, len(grid) - 1], fixed])).astype(int)
+    take = np.zeros(len(grid), dtype=bool)
+    take[fixed] = True
+    for a, b in zip(fixed[:-1], fixed[1:]):
+        inner = np.arange(a + 2, b - 1, 2)     # every other node, none next to b
+        take[inner] = True
+    return grid[take]
+
+
+def bisect(grid: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """grid with the midpoints of the intervals ``which`` inserted."""
+    mids = 0.5 * (grid[which] + grid[np.asarray(which) + 1])
+    return np.sort(np.concatenate([grid, mids]))
+
+
+def times_at(profile, s: np.ndarray) -> np.ndarray:
+    """The times [s] at which a profile passes the path parameters s, which are nodes of
+    the profile (exact: its node times)."""
+    k = np.searchsorted(profile.s, s)
+    k = np.clip(k, 0, len(profile.s) - 1)
+    return profile.t[k]
+
+
+def interval_times(profile, grid: np.ndarray) -> np.ndarray:
+    """Time spent on each interval of grid (whose nodes are the profile's nodes)."""
+    return np.diff(times_at(profile, grid))
+
+
+def _local_from(coarse_profile, fine_profile, coarse_grid, fine_grid) -> np.ndarray:
+    """Error estimates per fine interval [s] from solves on a nested coarse grid and on the
+    fine one: δ_K / (2^p − 1) on each coarse interval K, shared by its fine intervals in
+    proportion to their length."""
+    delta = np.abs(interval_times(coarse_profile, coarse_grid)
+                   - interval_times(fine_profile, coarse_grid))
+    share = delta / (2.0**ORDER - 1.0)
+    K = np.clip(np.searchsorted(coarse_grid, fine_grid[:-1], side="right") - 1, 0,
+                len(coarse_grid) - 2)
+    lengths = np.diff(fine_grid)
+    totals = np.bincount(K, weights=lengths, minlength=len(coarse_grid) - 1)
+    return share[K] * lengths / totals[K]
+
+
+def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
+    """Solve to the tolerance: solve_on(grid, estimate_only) -> Result for any grid (the
+    coarse solve, which only feeds the estimate, may be a looser one); returns the final
+    Result and the Refinement. n_base: the configured N (the bucket size); keep: path
+    parameters that stay nodes of the coarse grid (segment joints)."""
+    coarse = coarse_of(grid, keep)
+    r_c = solve_on(coarse, True)
+    r = solve_on(grid, False)
+    local = _local_from(r_c.profile, r.profile, coarse, grid)
+    rounds = 0
+    step = max(1, n_base // BUCKETS)
+    while SAFETY * np.sum(local) > tol * r.traversal_time and rounds < MAX_ROUNDS:
+        target = MARGIN * tol * r.traversal_time / SAFETY
+        order = np.argsort(-local)
+        # bisecting an interval divides its error by about 2^p
+        remaining = np.sum(local) - np.cumsum(local[order]) * (1 - 2.0**-ORDER)
+        ok = np.flatnonzero(remaining <= target)
+        need = int(ok[0]) + 1 if len(ok) else len(local)
+        n_bisect = min(len(local), int(np.ceil(need / step)) * step,
+                       max(step, int(GROWTH * len(local)) // step * step))
+        which = np.sort(order[:n_bisect])
+        new_grid = bisect(grid, which)
+        r_new = solve_on(new_grid, False)
+        # the bisected intervals: new estimates from the two solves on them
+        old_t = interval_times(r.profile, grid)
+        new_t = interval_times(r_new.profile, grid)
+        fine_local = np.repeat(local, 1)  # on the old grid
+        fine_local[which] = np.abs(old_t[which] - new_t[which]) / (2.0**ORDER - 1.0)
+        # onto the new grid: a bisected interval's estimate shared by its halves
+        K = np.clip(np.searchsorted(grid, new_grid[:-1], side="right") - 1, 0, len(grid) - 2)
+        halves = np.isin(K, which)
+        local = np.where(halves, 0.5 * fine_local[K], fine_local[K])
+        grid, r = new_grid, r_new
+        rounds += 1
+    return r, Refinement(error_estimate=float(SAFETY * np.sum(local) / r.traversal_time),
+                         N=len(grid) - 1, rounds=rounds, local=local)

@@ -1,0 +1,183 @@
+"""The structure-exploiting solver (diamond_ocp/nlp/fast.py, kernel.py) held to Ipopt: the
+same optimum on the same NLPs, its Newton steps against Ipopt's own derivatives, its
+failures falling back to Ipopt, infeasible tasks reported as such."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from diamond_ocp import InfeasibleError
+from diamond_ocp.nlp import fast as F
+from diamond_ocp.nlp import solvers as S
+from diamond_ocp.nlp.ipopt import IpoptSolver
+from diamond_ocp.plan import Planner
+from diamond_ocp.status import Status
+
+from .conftest import variants
+
+# Both solvers stop at a scaled KKT error of ~1e-11 (fast) and 1e-14 (Ipopt, convex); T
+# then agrees to ~1e-10 (5e-11 measured on the battery task): 1e-8 is the issue's bar.
+T_TOL = 1e-8
+SD_TOL = 1e-5  # ṡ at the nodes, relative to its maximum (where s̈ may be flat, ṡ is not)
+
+
+def convex(problem):
+    return problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
+
+
+@pytest.fixture(scope="module")
+def planners():
+    return Planner(nlp_solver="fast"), Planner(nlp_solver="ipopt")
+
+
+@pytest.mark.parametrize("name", [
+    "battery", "right_to_left", "unequal_heights", "off_centre_big_corner",
+    "heavy_payload_weak_motor", "bigger_robot", "arm_through_pi", "no_velocity_limit"])
+def test_convex_reaches_ipopts_optimum(battery, planners, name):
+    problem = convex(variants(battery)[name])
+    fast, ipopt = planners
+    rf, ri = fast.solve(problem), ipopt.solve(problem)
+    assert rf.nlp_solver == "fast" and ri.nlp_solver == "ipopt"
+    assert [a[0] for a in rf.info["attempts"]] == ["fast"] * len(rf.info["attempts"]), name
+    assert abs(rf.traversal_time / ri.traversal_time - 1) < T_TOL, name
+    sd_f, sd_i = np.sqrt(rf.profile.b), np.sqrt(ri.profile.b)
+    assert np.max(np.abs(sd_f - sd_i)) < SD_TOL * np.max(sd_i), name
+
+
+def _captured_jerk_nlp(problem):
+    """The jerk NLP and its data as the jerk planner builds them (fast pipeline)."""
+    seen = {}
+    real = S.Solvers.solve
+
+    def spy(self, nlp, data, option_set, max_iter, warm=None):
+        seen.setdefault(option_set, (nlp, data))
+        return real(self, nlp, data, option_set, max_iter, warm)
+
+    S.Solvers.solve = spy
+    try:
+        Planner(nlp_solver="fast").solve(problem, "jerk")
+    finally:
+        S.Solvers.solve = real
+    return seen["jerk"]
+
+
+@pytest.mark.parametrize("name", ["battery", "right_to_left", "unequal_heights",
+                                  "bigger_robot", "heavy_payload_weak_motor"])
+def test_jerk_nlp_reaches_ipopts_optimum(battery, name):
+    """The same jerk NLP (same grid, same start) solved by both: the same local optimum.
+    (End to end the two pipelines differ by their convex starts, whose tolerances are the
+    solvers' own: the grid moves and T with it by ~1e-8.)"""
+    nlp, data = _captured_jerk_nlp(variants(battery)[name])
+    sf = F.FastSolver().solve(nlp, data, "jerk", 400)
+    si = IpoptSolver().solve(nlp, data, "jerk", 3000)
+    assert sf.status is Status.OPTIMAL and si.status is Status.OPTIMAL, name
+    h = nlp.x["h"]
+    T_f, T_i = np.sum(sf.x[h]), np.sum(si.x[h])
+    # the jerk NLP converges to tol 1e-10 (both): T agrees to ~1e-9
+    assert abs(T_f / T_i - 1) < T_TOL, (name, T_f, T_i)
+    c = nlp.x["c"]
+    assert np.max(np.abs(sf.x[c] - si.x[c])) < SD_TOL * np.max(si.x[c]), name
+
+
+def test_newton_steps_solve_ipopts_linearised_kkt(battery):
+    """The C kernel's Newton step at the start of a jerk solve satisfies the primal-dual
+    equations built from Ipopt's own Jacobian and Hessian of the same NLP (an independent
+    assembly): to rounding where no regularisation is active."""
+    nlp, data = _captured_jerk_nlp(battery)
+    problem, der = nlp.ipopt_problem
+    fg = ca.Function("fg", [problem["x"], problem["p"]],
+                     [problem["g"], ca.gradient(problem["f"], problem["x"])])
+    checked = []
+    real = F._Run.direction
+
+    def check(self, mu, c=None, copy=True):
+        d = real(self, mu, c, copy)
+        if d is None or c is not None or len(checked) >= 2:
+            return d
+        ev, kkt, n_x = self.ev, self.kkt, self.n_x
+        a = self.a
+        x, s = a["v"][:n_x], a["v"][n_x:]
+        g, grad = (np.asarray(v).ravel() for v in fg(x, data.p))
+        g, grad = g * ev.d_g, grad * ev.d_f
+        J = np.asarray(ca.densify(der["jac_g"](x, data.p)[1])) * ev.d_g[:, None]
+        Hu = np.asarray(ca.densify(der["hess_lag"](x, data.p, ev.d_f, a["y"] * ev.d_g)))
+        H = Hu + Hu.T - np.diag(np.diag(Hu))
+        dx, ds = d["v"][:n_x], d["v"][n_x:]
+        zv = np.bincount(self.idx, weights=-self.sgn * a["w"], minlength=self.nv)
+        dz = np.bincount(self.idx, weights=-self.sgn * d["w"], minlength=self.nv)
+        free = ~kkt.fixed
+        r1 = H @ dx + J.T @ d["y"] + dz[:n_x] + grad + J.T @ a["y"] + zv[:n_x]
+        r2 = (-d["y"] + dz[n_x:] - a["y"] + zv[n_x:])[kkt.ineq]
+        r3 = (J @ dx + g - self.b_eq)[kkt.eq]
+        r4 = (J @ dx - ds + g - s)[kkt.ineq]
+        r5 = a["w"] * d["gap"] + a["gap"] * d["w"] - (mu - a["w"] * a["gap"])
+        scale = 1 + np.max(np.abs(grad)) + np.max(np.abs(J)) * (1 + np.max(np.abs(d["y"])))
+        checked.append(max(np.max(np.abs(r1[free])), np.max(np.abs(r2)), np.max(np.abs(r3)),
+                           np.max(np.abs(r4)), np.max(np.abs(r5))) / scale)
+        return d
+
+    F._Run.direction = check
+    try:
+        F.FastSolver().solve(nlp, data, "jerk", 3)
+    finally:
+        F._Run.direction = real
+    assert len(checked) == 2
+    # first step: no regularisation (δ_c = 1e-8 where the matrix is singular moves the
+    # equality rows by δ_c Δy ~ 1e-5 relative at most)
+    assert max(checked) < 1e-4, checked
+
+
+def test_a_failing_fast_solve_falls_back_to_ipopt_and_says_so(battery, monkeypatch):
+    def fail(self, nlp, data, option_set="convex", max_iter=3000, warm=None):
+        return F.Solution(status=Status.FAILED, x=data.x0, f=np.nan, iterations=7,
+                          message="forced failure", solver="fast")
+
+    monkeypatch.setattr(F.FastSolver, "solve", fail)
+    r = Planner(nlp_solver="fast").solve(convex(battery))
+    assert r.nlp_solver == "ipopt"
+    assert r.info["attempts"][0] == ("fast", "forced failure", 7)
+    assert r.info["attempts"][1][0] == "ipopt"
+    assert r.summary()["nlp_solver"] == "ipopt"
+
+
+def test_gravity_infeasible_is_infeasible_error(battery):
+    for method in ("convex", "jerk"):
+        problem = battery if method == "jerk" else convex(battery)
+        with pytest.raises(InfeasibleError) as exc:
+            Planner().solve(problem.replace(limits={"tau_max": 1.0}), method)
+        assert exc.value.s is not None
+
+
+def test_an_infeasible_nlp_is_infeasible_error_not_a_crash(battery, monkeypatch):
+    """Where the fast solver fails and Ipopt finds the problem infeasible, the planner
+    raises InfeasibleError (Ipopt's verdict), never a crash."""
+    def fail(self, nlp, data, option_set="convex", max_iter=3000, warm=None):
+        return F.Solution(status=Status.FAILED, x=data.x0, f=np.nan, iterations=1,
+                          message="forced failure", solver="fast")
+
+    def infeasible(self, nlp, data, option_set="convex", max_iter=3000, warm=None):
+        return F.Solution(status=Status.INFEASIBLE, x=data.x0, f=np.nan, iterations=3,
+                          message="Infeasible_Problem_Detected", solver="ipopt")
+
+    monkeypatch.setattr(F.FastSolver, "solve", fail)
+    monkeypatch.setattr(IpoptSolver, "solve", infeasible)
+    with pytest.raises(InfeasibleError) as exc:
+        Planner().solve(convex(battery))
+    assert "Infeasible_Problem_Detected" in str(exc.value)
+
+
+def test_ipopt_reproduces_the_reference_figures(battery):
+    """solver.nlp_solver: ipopt gives the battery figures of the README (6 digits)."""
+    p = battery.replace(solver={"nlp_solver": "ipopt"})
+    assert round(Planner(p).solve(convex(p)).traversal_time, 6) == 0.226564
+    assert round(Planner(p).solve(p).traversal_time, 6) == 0.296770
+
+
+def test_planner_plans_a_loop_of_picks(battery):
+    """The reusable planner: one task per pick, the template's robot and limits."""
+    planner = Planner(convex(battery))
+    results = [planner.plan(pick=(-0.15, -0.72), place=(x, -0.72)) for x in (0.10, 0.15)]
+    assert results[0].traversal_time < results[1].traversal_time  # a longer traverse
+    for r, x in zip(results, (0.10, 0.15)):
+        assert r.problem.path.place == (x, -0.72)
+        assert r.status.ok and r.nlp_solver == "fast"
