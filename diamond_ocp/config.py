@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
+import yaml
+
 from .errors import ConfigError
 
 Method = Literal["convex", "jerk", "phase_plane"]
@@ -99,6 +101,18 @@ class OutputOptions:
     sample_rate: float = 1000.0
 
 
+DEFAULT_DWELL = 0.05  # s, at each end of a sorting cycle
+
+
+@dataclass(frozen=True)
+class CycleOptions:
+    """A sorting cycle: pick → place (loaded), dwell_place [s] at rest, place → pick with
+    payload 0 (empty), dwell_pick [s] at rest (solve writes it as cycle.csv)."""
+
+    dwell_pick: float = DEFAULT_DWELL
+    dwell_place: float = DEFAULT_DWELL
+
+
 @dataclass(frozen=True)
 class Problem:
     """A validated planning problem; ``source`` is the config file it came from, if any."""
@@ -109,6 +123,7 @@ class Problem:
     solver: SolverOptions
     output: OutputOptions
     source: str | None = None
+    cycle: CycleOptions | None = None  # the config's cycle section, None without one
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved config (defaults filled in), as plain YAML/JSON data."""
@@ -125,6 +140,8 @@ class Problem:
                        if k != "method_given"},
             "output": dataclasses.asdict(self.output),
         }
+        if self.cycle is not None:
+            d["cycle"] = dataclasses.asdict(self.cycle)
         return d
 
     def replace(self, **sections: Mapping[str, Any]) -> "Problem":
@@ -136,8 +153,10 @@ class Problem:
         if not self.solver.method_given:
             del d["solver"]["method"]
         for name, changes in sections.items():
+            if name == "cycle" and name not in d:
+                d[name] = {}
             if name not in d:
-                raise ConfigError(f"{name}: unknown section (allowed: {', '.join(d)})")
+                raise ConfigError(f"{name}: unknown section (allowed: {', '.join(_SECTIONS)})")
             d[name].update(changes)
         return problem_from_dict(d, source=self.source)
 
@@ -169,7 +188,11 @@ LIMIT_KEYS = {
     "speed_max": (_OPTIONAL, "positive", "m/s"),
     "accel_max": (_OPTIONAL, "positive", "m/s²"),
 }
-_SECTIONS = ("robot", "limits", "path", "solver", "output")
+CYCLE_KEYS = {
+    "dwell_pick": (_OPTIONAL, "nonnegative", "s"),
+    "dwell_place": (_OPTIONAL, "nonnegative", "s"),
+}
+_SECTIONS = ("robot", "limits", "path", "solver", "output", "cycle")
 # units of the other numbers, for sweeps and plots
 _UNITS = {"path.pick": "m", "path.place": "m", "path.lift": "m", "path.corner": "m",
           "solver.N": "-", "solver.max_iter": "-", "output.sample_rate": "Hz"}
@@ -179,7 +202,7 @@ def unit(key: str) -> str:
     """The unit of a config key ("robot.l1" -> "m"; a point coordinate "path.place[0]" too)."""
     key = re.sub(r"\[\d\]$", "", key)
     section, _, name = key.partition(".")
-    schema = {"robot": ROBOT_KEYS, "limits": LIMIT_KEYS}.get(section, {})
+    schema = {"robot": ROBOT_KEYS, "limits": LIMIT_KEYS, "cycle": CYCLE_KEYS}.get(section, {})
     if name in schema:
         return schema[name][2]
     return _UNITS.get(key, "-")
@@ -307,8 +330,12 @@ def problem_from_dict(data: Any, source: str | None = None) -> Problem:
     _check_keys(ov, "output", ("sample_rate",))
     output = OutputOptions(
         sample_rate=_number(ov.get("sample_rate", 1000.0), "output.sample_rate", "positive"))
+    cycle = None
+    if "cycle" in data:  # present, even empty: a cycle with the default dwells
+        cv = _numbers(_mapping(data["cycle"] or {}, "cycle"), "cycle", CYCLE_KEYS)
+        cycle = CycleOptions(**{k: v for k, v in cv.items() if v is not None})
     return Problem(robot=robot, limits=limits, path=path, solver=solver, output=output,
-                   source=source)
+                   source=source, cycle=cycle)
 
 
 def check_method(method: Any, key: str = "method") -> str:
@@ -335,8 +362,6 @@ def check_N(N: Any, key: str = "N") -> int:
 def read_yaml(path: str | Path, what: str = "config file"):
     """The parsed content of a YAML file; ConfigError (naming the file) if it is missing,
     unreadable, not UTF-8 text, does not parse or is empty."""
-    import yaml
-
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from .config import unit
+from .limits import active_limits
+from .mpvc import mpvc
 from .result import ACTIVE_TOL, Result
 
 PLOT_FILES = ("path.png", "phase_plane.png", "joints.png", "path_derivatives.png",
@@ -45,15 +47,17 @@ def _plt():
     return _Figures
 
 
-def draw_robot(ax, model, r, color="0.3", alpha=1.0) -> None:
-    """Draw the Diamond at platform position r: base, arms, distal rods, platform."""
+def draw_robot(ax, model, r, color="0.3", alpha=1.0, label=None) -> None:
+    """Draw the Diamond at platform position r: base, arms, distal rods, platform
+    (``label``: a legend entry for this pose)."""
     rb = model.robot
     q = np.asarray(model.ik(r)).ravel()
     for i, sigma in enumerate((1.0, -1.0)):
         A = np.array([sigma * rb.e_base, 0.0])
         B = A + rb.l1 * np.array([np.cos(q[i]), np.sin(q[i])])
         C = np.asarray(r) + np.array([sigma * rb.e_platform, 0.0])
-        ax.plot(*np.array([A, B]).T, "-", color=color, lw=3, alpha=alpha, solid_capstyle="round")
+        ax.plot(*np.array([A, B]).T, "-", color=color, lw=3, alpha=alpha, solid_capstyle="round",
+                label=label if i == 0 else None)
         ax.plot(*np.array([B, C]).T, "-", color=color, lw=1.2, alpha=alpha)
         ax.plot(*B, "o", color=color, ms=3, alpha=alpha)
     ax.plot([-rb.e_platform + r[0], rb.e_platform + r[0]], [r[1], r[1]], "-", color=color,
@@ -61,26 +65,76 @@ def draw_robot(ax, model, r, color="0.3", alpha=1.0) -> None:
     ax.plot([-rb.e_base, rb.e_base], [0, 0], "s", color="k", ms=5)
 
 
+ZOOM_SHAPE = 3.5  # width : height of the path zoom at most
+POSES = ((0.0, "C0", "at pick (s = 0)"), (0.5, "C2", "at the middle (s = L/2)"),
+         (1.0, "C3", "at place (s = L)"))
+
+
 def plot_path(result: Result, ax=None):
+    """The robot at pick, middle and place (colours in the legend) and, below it, a zoom on
+    the path: segment joints, pick and place, the platform at each pose. With ``ax`` the
+    robot is drawn in it and the zoom in an inset below it."""
     plt = _plt()
     dyn = result.dynamics
     if ax is None:
-        fig, ax = plt.subplots(figsize=(6, 6))
+        fig, (ax, zoom) = plt.subplots(2, 1, figsize=(8, 8.4),
+                                       gridspec_kw={"height_ratios": [3.2, 1]})
+        fig.set_layout_engine("constrained")
+    else:
+        zoom = ax.inset_axes([0.0, -0.5, 1.0, 0.32])
+    rb = dyn.problem.robot
     s = np.linspace(0, dyn.length, 600)
     f = dyn.path.eval(s)
-    for k, frac in enumerate((0.0, 0.5, 1.0)):
-        draw_robot(ax, dyn.model, dyn.path.eval([frac * dyn.length])[0],
-                   color=("C0", "C2", "C3")[k], alpha=0.8)
-    ax.plot(f[:, 0], f[:, 1], "k-", lw=2, label="path")
-    joints = dyn.path.eval(dyn.path.joints)
-    ax.plot(joints[:, 0], joints[:, 1], "k|", ms=10, label="segment joints")
+    poses = [(dyn.path.eval([frac * dyn.length])[0], color, text)
+             for frac, color, text in POSES]
+    for r, color, text in poses:
+        draw_robot(ax, dyn.model, r, color=color, alpha=0.8, label=f"robot {text}")
+    ax.plot(f[:, 0], f[:, 1], "k-", lw=1.5, label="path")
+    pad = 0.1 * max(np.ptp(f[:, 0]), np.ptp(f[:, 1]))
+    x0, x1 = f[:, 0].min() - rb.e_platform - pad / 2, f[:, 0].max() + rb.e_platform + pad / 2
+    y0, y1 = f[:, 1].min() - pad, f[:, 1].max() + pad
+    ax.add_patch(_rectangle((x0, y0), x1 - x0, y1 - y0))
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title("Pick-and-place path with the robot at pick, middle, place")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("The robot at pick, middle and place (base joints: black squares)",
+                 fontsize=10)
+    ax.legend(loc="upper left", fontsize=8, bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     ax.grid(alpha=0.3)
+
+    zoom.plot(f[:, 0], f[:, 1], "k-", lw=2, label="path")
+    joints = dyn.path.eval(dyn.path.joints)
+    zoom.plot(joints[1:-1, 0], joints[1:-1, 1], "k|", ms=12, mew=1.5,
+              label="segment joints")
+    for r, color, text in poses:
+        zoom.plot([r[0] - rb.e_platform, r[0] + rb.e_platform], [r[1], r[1]], "-",
+                  color=color, lw=4, alpha=0.35, solid_capstyle="butt")
+        zoom.plot(*r, "o", color=color, ms=6)
+    zoom.plot([], [], "-", color="0.5", lw=4, alpha=0.35, label="platform at each pose")
+    for r, name, ha in ((joints[0], "pick", "right"), (joints[-1], "place", "left")):
+        zoom.annotate(name, r, xytext=(-6 if ha == "right" else 6, -2),
+                      textcoords="offset points", ha=ha, va="top", fontsize=9)
+    zoom.set_xlim(x0, x1)
+    zoom.set_ylim(y0, y1)
+    # a flat path (a short lift under a long traverse) is stretched vertically to at most
+    # ZOOM_SHAPE : 1, by a whole factor, and the title says so
+    stretch = max(1, int(round((x1 - x0) / (y1 - y0) / ZOOM_SHAPE)))
+    zoom.set_aspect(stretch, adjustable="box", anchor="N")
+    zoom.set_xlabel("x [m]")
+    zoom.set_ylabel("y [m]")
+    scale = "to scale" if stretch == 1 else f"vertical scale ×{stretch}"
+    zoom.set_title(f"Zoom on the path (dashed box above, {scale}): length "
+                   f"{dyn.length * 1e3:.1f} mm", fontsize=10)
+    zoom.grid(alpha=0.3)
+    zoom.legend(loc="upper left", fontsize=8, ncol=1, bbox_to_anchor=(1.01, 1.0),
+                borderaxespad=0)
     return ax.figure
+
+
+def _rectangle(xy, w, h):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle(xy, w, h, fill=False, ls="--", lw=0.8, color="0.3")
 
 
 def plot_phase_plane(result: Result, ax=None, others=()):
@@ -89,9 +143,6 @@ def plot_phase_plane(result: Result, ax=None, others=()):
     For a phase-plane result the forward and backward integration curves and the
     switching points are drawn too.
     """
-    from .limits import active_limits
-    from .mpvc import mpvc
-
     plt = _plt()
     if ax is None:
         fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -140,7 +191,8 @@ def plot_phase_plane(result: Result, ax=None, others=()):
     return ax.figure
 
 
-def plot_joints(result: Result, columns=None):
+def plot_joints(result: Result, columns=None, title: str | None = None):
+    """τ_i(t) and θ̇_i(t) with their limits; ``title`` replaces the default title."""
     plt = _plt()
     d = columns or result.dense()
     lim = result.problem.limits
@@ -156,7 +208,7 @@ def plot_joints(result: Result, columns=None):
     ax1.set_ylabel("joint torque [N m]")
     ax2.set_ylabel("joint speed [rad/s]")
     ax2.set_xlabel("time [ms]")
-    ax1.set_title("Joint torques and speeds (dashed: limits)")
+    ax1.set_title(title or "Joint torques and speeds (dashed: limits)", fontsize=11)
     for ax in (ax1, ax2):
         ax.legend(fontsize=8, loc="upper right")
         ax.grid(alpha=0.3)
@@ -164,7 +216,8 @@ def plot_joints(result: Result, columns=None):
     return fig
 
 
-def plot_path_derivatives(result: Result, columns=None):
+def plot_path_derivatives(result: Result, columns=None, title: str | None = None):
+    """s̈(t) and s⃛(t), with the jerk limit; ``title`` replaces the default title."""
     plt = _plt()
     d = columns or result.dense()
     lim = result.problem.limits
@@ -175,11 +228,12 @@ def plot_path_derivatives(result: Result, columns=None):
     if lim.jerk_max is not None:
         for sgn in (1, -1):
             ax2.axhline(sgn * lim.jerk_max, color="k", ls="--", lw=0.8)
-    ax1.set_ylabel(r"path acceleration $\ddot s$ [m/s$^2$]")
-    ax2.set_ylabel(r"path jerk $\dddot s$ [m/s$^3$]")
+    ax1.set_ylabel(r"path acceleration $\ddot s$ [m/s²]")
+    ax2.set_ylabel(r"path jerk $\dddot s$ [m/s³]")
     ax2.set_xlabel("time [ms]")
-    ax1.set_title(r"Path acceleration and jerk" +
-                  (" (dashed: jerk limit)" if lim.jerk_max is not None else ""))
+    ax1.set_title(title or ("Path acceleration and jerk" +
+                            (" (dashed: jerk limit)" if lim.jerk_max is not None else "")),
+                  fontsize=11)
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -251,23 +305,56 @@ def save_all(result: Result, out_dir: Path) -> list[Path]:
     return [save_figure(makers[name](result), Path(out_dir) / name) for name in PLOT_FILES]
 
 
+def _plain_log_ticks(axis, values) -> None:
+    """Major ticks of a log axis at ``values``, as plain numbers; no minor tick labels."""
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
+
+    axis.set_major_locator(FixedLocator(values))
+    axis.set_major_formatter(_plain_formatter())
+    axis.set_minor_locator(NullLocator())
+    axis.set_minor_formatter(NullFormatter())
+
+
+def _plain_formatter():
+    from matplotlib.ticker import FuncFormatter
+
+    return FuncFormatter(lambda v, _: f"{v:g}")
+
+
 def plot_convergence(conv: dict, ax=None):
     """|T_N / T_ref − 1| and solve time against N (analysis.convergence)."""
     plt = _plt()
     if ax is None:
-        fig, ax = plt.subplots(figsize=(6, 4))
-    ax.loglog(conv["N"], np.abs(conv["error"]) + 1e-16, "o-", label="|T_N / T_ref − 1|")
+        fig, ax = plt.subplots(figsize=(7, 4.6))
     n = conv["N"].astype(float)
-    ax.loglog(n, abs(conv["error"][0]) * (n[0] / n) ** 2, "k:", lw=0.8, label="slope −2")
+    err = np.abs(conv["error"]) + 1e-16
+    h1, = ax.loglog(n, err, "o-", color="C0", label=r"relative error $|T_N / T_{ref} - 1|$")
+    h2, = ax.loglog(n, err[0] * (n[0] / n) ** 2, "k:", lw=0.8, label="slope −2 (for scale)")
     ax.set_xlabel("grid intervals N")
-    ax.set_ylabel("relative error of T [-]")
-    ax.grid(alpha=0.3, which="both")
+    ax.set_ylabel("relative error of T [-]", color="C0")
+    ax.grid(alpha=0.3, which="major")
     ax2 = ax.twinx()
-    ax2.loglog(conv["N"], conv["solve_time"], "s--", color="C1", label="solve time")
-    ax2.set_ylabel("solve time [s]", color="C1")
-    ax.legend(fontsize=8, loc="lower left")
-    ax.set_title(f"Convergence (T_ref = {conv['reference'] * 1e3:.4f} ms)")
+    h3, = ax2.loglog(n, conv["solve_time"] * 1e3, "s--", color="C1", label="solve time")
+    ax2.set_ylabel("solve time [ms]", color="C1")
+    _plain_log_ticks(ax.xaxis, n)
+    lo, hi = np.min(conv["solve_time"]) * 1e3 / 1.6, np.max(conv["solve_time"]) * 1e3 * 1.6
+    ax2.set_ylim(lo, hi)
+    _plain_log_ticks(ax2.yaxis, _nice_log_values(lo, hi))
+    ax.set_xlim(n[0] / 1.25, n[-1] * 1.25)
+    ax.legend(handles=[h1, h2, h3], fontsize=8, loc="upper center", ncol=3,
+              bbox_to_anchor=(0.5, -0.16))
+    ax.set_title(f"Convergence in N (T_ref = {conv['reference']:.6f} s)", fontsize=11)
     return ax.figure
+
+
+def _nice_log_values(lo: float, hi: float) -> list[float]:
+    """1, 2, 5 × 10^k between lo and hi (> 0); the decades alone where those are many."""
+    values = [m * 10.0**k for k in range(int(np.floor(np.log10(lo))),
+                                         int(np.ceil(np.log10(hi))) + 1) for m in (1, 2, 5)]
+    values = [v for v in values if lo <= v <= hi]
+    if len(values) > 7:
+        values = [v for v in values if np.isclose(np.log10(v) % 1, 0)]
+    return values
 
 
 def plot_jerk_sweep(sweep: dict, ax=None):
@@ -278,7 +365,7 @@ def plot_jerk_sweep(sweep: dict, ax=None):
     ax.semilogx(sweep["jerk_max"], sweep["T"] * 1e3, "o-", label="jerk-limited optimum")
     ax.axhline(sweep["convex"].traversal_time * 1e3, color="k", ls="--", lw=0.8,
                label="no jerk limit (convex)")
-    ax.set_xlabel(r"path jerk limit jerk_max [m/s$^3$]")
+    ax.set_xlabel("path jerk limit jerk_max [m/s³]")
     ax.set_ylabel("traversal time [ms]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
@@ -291,13 +378,14 @@ def plot_cycle(cycle, rated_torque: float | None = None):
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))
     t0 = 0.0
-    for r, dwell, label in ((cycle.loaded, cycle.dwell_place, "loaded"),
-                            (cycle.empty, cycle.dwell_pick, "empty")):
-        d = r.sample()
-        for i in (1, 2):
-            tt = np.concatenate([d["t"], [d["t"][-1] + dwell]]) + t0
-            tau = np.concatenate([d[f"tau{i}"], [d[f"tau{i}"][-1]]])
-            ax.plot(tt * 1e3, tau, f"C{i - 1}-", label=rf"$\tau_{i}$" if label == "loaded" else None)
+    for r, dwell, label, hold in ((cycle.loaded, cycle.dwell_place, "loaded", cycle.hold_place),
+                                  (cycle.empty, cycle.dwell_pick, "empty", cycle.hold_pick)):
+        d = r.dense()
+        for i in (1, 2):  # during the dwell the motors hold the robot against gravity
+            tt = np.concatenate([d["t"], [d["t"][-1], d["t"][-1] + dwell]]) + t0
+            tau = np.concatenate([d[f"tau{i}"], [hold[i - 1], hold[i - 1]]])
+            ax.plot(tt * 1e3, tau, f"C{i - 1}-",
+                    label=rf"$\tau_{i}$" if label == "loaded" else None)
         ax.axvspan((t0 + r.traversal_time) * 1e3, (t0 + r.traversal_time + dwell) * 1e3,
                    color="0.9", zorder=0)
         t0 += r.traversal_time + dwell
@@ -312,7 +400,7 @@ def plot_cycle(cycle, rated_torque: float | None = None):
     ax.set_ylabel("joint torque [N m]")
     ax.set_title(f"Sorting cycle: {cycle.cycle_time * 1e3:.1f} ms, "
                  f"{cycle.cycles_per_minute:.1f} cycles/min")
-    ax.legend(fontsize=8, loc="lower right", ncol=2)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=5)
     ax.grid(alpha=0.3)
     return fig
 
@@ -353,7 +441,8 @@ def plot_sweep(rows: list, keys, values, ax=None):
             floor = np.nanmin(T * 1e3) if np.isfinite(T).any() else 0.0
             ax.plot(x[bad], np.full(len(bad), floor), "rx",
                     label="invalid or failed (status in results.csv)")
-            ax.legend()
+            ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.01), fontsize=8)
+        _value_ticks(ax.xaxis, x)
         ax.set_xlabel(label(keys[0]))
         ax.set_ylabel("traversal time [ms]")
         ax.grid(alpha=0.3)
@@ -384,17 +473,21 @@ def plot_sweep(rows: list, keys, values, ax=None):
         X, Y = edges(values[0]), edges(values[1])
         mesh = ax.pcolormesh(X, Y, T.T * 1e3, shading="flat", cmap="viridis")
         ax.figure.colorbar(mesh, ax=ax, label="traversal time [ms]")
-        if failed.any():
+        if failed.any():  # the legend above the axes, clear of the top row
             ax.pcolormesh(X, Y, np.where(failed, 1.0, np.nan).T, shading="flat",
                           cmap="Greys", vmin=0, vmax=2, hatch="//")
             ax.plot([], [], "s", color="0.6", label="invalid or failed (status in results.csv)")
-            ax.legend(loc="upper right")
+            ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.01), fontsize=8)
+        _value_ticks(ax.xaxis, values[0])
+        _value_ticks(ax.yaxis, values[1])
         if nx * ny <= 80:
             for i in range(nx):
                 for j in range(ny):
-                    if np.isfinite(T[i, j]):
+                    if np.isfinite(T[i, j]):  # dark text on the bright end of viridis
+                        bright = mesh.norm(T[i, j] * 1e3) > 0.6
                         ax.text(values[0][i], values[1][j], f"{T[i, j] * 1e3:.0f}",
-                                ha="center", va="center", fontsize=7, color="w")
+                                ha="center", va="center", fontsize=7,
+                                color="k" if bright else "w")
         ax.set_xlabel(label(keys[0]))
         ax.set_ylabel(label(keys[1]))
         return ax.figure
@@ -410,12 +503,81 @@ def plot_sweep(rows: list, keys, values, ax=None):
     return fig
 
 
+def method_label(result: Result) -> str:
+    """The method's name, and "(jerk-limited)" for the phase plane with a jerk limit."""
+    return result.method + (" (jerk-limited)" if result.info.get("jerk_limited") else "")
+
+
+def plot_compare(results):
+    """Several results of one task (compare): ṡ(s) under the MPVC, s̈(t) and the two joint
+    torques τ_i(t) with their limit, one colour per method."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.2))
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.08, top=0.86, hspace=0.38,
+                        wspace=0.22)
+    ax_sd, ax_sdd, ax_t1, ax_t2 = axes.ravel()
+    dyn = results[0].dynamics
+    lims = [lim for lim in active_limits(dyn.problem.limits) if lim.order <= 2]
+    c = dyn.fine
+    m = mpvc(c, lims)
+    handles = [ax_sd.plot(c.s, m.sd_max, "k--", lw=0.8, label="MPVC (torque, joint speed)")[0]]
+    top = 0.0
+    for k, r in enumerate(results):
+        d = r.dense()
+        color = f"C{k}"
+        label = f"{method_label(r)}: T = {r.traversal_time * 1e3:.2f} ms"
+        handles.append(ax_sd.plot(d["s"], d["sd"], "-", color=color, lw=1.6, label=label)[0])
+        t = d["t"] * 1e3
+        ax_sdd.plot(t, d["sdd"], "-", color=color, lw=1.2)
+        ax_t1.plot(t, d["tau1"], "-", color=color, lw=1.2)
+        ax_t2.plot(t, d["tau2"], "-", color=color, lw=1.2)
+        top = max(top, float(np.max(d["sd"])))
+    tau_max = dyn.problem.limits.tau_max
+    for ax in (ax_t1, ax_t2):
+        for sgn in (1, -1):
+            ax.axhline(sgn * tau_max, color="0.35", ls="-.", lw=0.9)
+    handles.append(ax_t1.plot([], [], color="0.35", ls="-.", lw=0.9,
+                              label=f"±tau_max = {tau_max:g} N m")[0])
+    ax_sd.set_ylim(0, 1.25 * max(top, 1e-9))
+    ax_sd.set_xlim(0, dyn.length)
+    ax_sd.set_xlabel("path parameter s [m]")
+    ax_sd.set_ylabel(r"path velocity $\dot s$ [m/s]")
+    ax_sd.set_title(r"Phase plane $\dot s(s)$", fontsize=10)
+    ax_sdd.set_xlabel("time [ms]")
+    ax_sdd.set_ylabel(r"path acceleration $\ddot s$ [m/s²]")
+    ax_sdd.set_title(r"Path acceleration $\ddot s(t)$", fontsize=10)
+    for i, ax in ((1, ax_t1), (2, ax_t2)):
+        ax.set_xlabel("time [ms]")
+        ax.set_ylabel(rf"joint torque $\tau_{i}$ [N m]")
+        ax.set_title(rf"Torque of joint {i} ({'right' if i == 1 else 'left'} chain)",
+                     fontsize=10)
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+    fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.995),
+               ncol=min(len(handles), 3), fontsize=9)
+    return fig
+
+
+def _value_ticks(axis, values, most: int = 12) -> None:
+    """Ticks on the swept values (every k-th where there are more than ``most``)."""
+    values = np.asarray(values, float)
+    step = int(np.ceil(len(values) / most))
+    axis.set_ticks(values[::step])
+    axis.set_major_formatter(_plain_formatter())
+
+
 def save_figure(fig, path: Path) -> Path:
-    """Write a figure atomically (temporary name, then rename) and close it."""
+    """Write a figure atomically (temporary name, then rename; the mode the umask gives)
+    and close it; on failure no temporary file is left."""
     plt = _plt()
     path = Path(path)
     tmp = path.with_name("." + path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
     return path

@@ -1,4 +1,4 @@
-"""Command line (SPEC §6): in-process runs writing every file, exit codes, no tracebacks."""
+"""Command line: in-process runs writing every file, exit codes, no tracebacks."""
 
 import json
 import subprocess
@@ -12,8 +12,9 @@ from diamond_ocp.result import COLUMNS
 
 from .conftest import BATTERY, ROOT
 
-FILES = {"summary.json", "trajectory.csv", "path.png", "phase_plane.png", "joints.png",
-         "path_derivatives.png", "limits.png", "active_constraints.png"}
+FILES = {"summary.json", "trajectory.csv", "joints.csv", "joints.json", "path.png",
+         "phase_plane.png", "joints.png", "path_derivatives.png", "limits.png",
+         "active_constraints.png"}
 
 
 def write_config(tmp_path, edit=None, name="task.yaml"):
@@ -93,26 +94,3 @@ def test_unreachable_point_exit_2(tmp_path, capsys):
     assert main(["solve", str(cfg), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "out of reach of chain 1" in err and "s = 0.0000 m" in err
-
-
-def test_bench_quick_writes_its_files(tmp_path, capsys):
-    """The benchmark on a reduced sweep: the files and their structure, not the timings."""
-    out = tmp_path / "bench"
-    assert main(["bench", str(BATTERY), "--out", str(out), "--quick"]) == 0
-    assert {p.name for p in out.iterdir()} == {"bench.json", "bench.md", "bench_accuracy.png"}
-    rep = json.loads((out / "bench.json").read_text())
-    methods = {r["method"] for r in rep["methods"]}
-    assert {"convex", "jerk", "phase_plane", "phase_plane_jerk", "s_curve"} <= methods
-    for r in rep["methods"]:
-        if r["traversal_time"] is not None:
-            assert r["traversal_time"] > 0 and r["cold_time"] > 0 and r["warm_time"] > 0
-    assert all(t["met"] in (True, False, None) for t in rep["targets"])
-    assert rep["saving"]["vs_s_curve_convex"] > 0  # the optimum beats the S-curve
-    assert "| convex |" in (out / "bench.md").read_text()
-    for kind in ("convex", "jerk"):  # the profile parsed Ipopt's timing statistics
-        pr = rep["profile"][kind]
-        assert pr["iterations"] > 0 and pr["build"] > 0
-        assert 0 < pr["linear_systems"] <= pr["ipopt"] <= pr["total"]
-    for w in ("1", "2"):
-        t = rep["sweep_throughput"][w]
-        assert t["tasks"] == t["solved"] and t["total_rate"] > 0

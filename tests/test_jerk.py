@@ -40,20 +40,25 @@ def test_limits_on_the_resampled_trajectory(jerk_cases, jerk_solved):
 
 
 def test_never_faster_than_convex(jerk_cases, jerk_solved):
+    """The jerk optimum is slower than the convex one (both to the default tolerance), and
+    its starting convex solve (the configured grid, no back-off, a looser tolerance) at
+    most as long as the convex solve on the same grid (up to that tolerance: 4e-8 seen)."""
     for name, r in jerk_solved.items():
         tc = solve(jerk_cases[name], "convex", 200).traversal_time
         assert r.traversal_time >= tc * (1 - 1e-6), name
-        # its starting convex solve skips the back-off, so it is at most as long as tc, up
-        # to its looser Ipopt tolerance (solvers.CONVEX_START_OPTIONS: 4e-8 seen)
-        assert r.info["convex_time"] <= tc * (1 + 1e-6)
+        fixed = jerk_cases[name].replace(solver={"tol": None})
+        assert r.info["convex_time"] <= solve(fixed, "convex", 200).traversal_time * (1 + 1e-6)
 
 
 def test_converges_with_N(battery):
-    """N-convergence at the battery task: T_200 within 0.5 % of T_800 (the converged value
-    within ~1e-5, see the closed-form test)."""
-    T = {N: solve(battery, "jerk", N).traversal_time for N in (100, 200, 800)}
-    assert abs(T[200] / T[800] - 1) < 5e-3
-    assert abs(T[100] / T[800] - 1) < 5e-3
+    """N-convergence on fixed grids (no refinement) at the battery task: T_100 and T_200
+    within 1.5e-4 and 7e-5 of T_800 (measured 1.1e-4 and 5.1e-5: the time grid resolves
+    the jerk ramps, so the error is second order in the interval duration), and T
+    decreasing with N."""
+    fixed = battery.replace(solver={"tol": None})
+    T = {N: solve(fixed, "jerk", N).traversal_time for N in (100, 200, 800)}
+    assert 0 < T[200] / T[800] - 1 < 7e-5, T
+    assert 0 < T[100] / T[800] - 1 < 1.5e-4, T
 
 
 def test_monotone_in_jerk_max_and_convex_limit(battery):
@@ -122,11 +127,12 @@ def test_summary_reports_active_constraints(battery):
         assert run["constraint"] in frac
 
 
-def test_jerk_start_inside_the_limits_keeps_the_solve_short(jerk_solved):
+def test_jerk_start_inside_the_limits_keeps_the_solve_short(jerk_cases):
     """The slowed-down convex start (planners.jerk.START_TIME_SCALE) lets the fast solver
-    finish without falling back to Ipopt, in few iterations (Ipopt needs 23–37 on these
-    tasks, 108 on the battery task from the convex solution itself); a deterministic
-    count, not a timing."""
-    for name, r in jerk_solved.items():
+    finish on the configured grid without falling back to Ipopt, in few iterations (25–42
+    on these tasks; Ipopt needs 23–37, and 108 on the battery task from the convex solution
+    itself); a deterministic count, not a timing."""
+    for name, problem in jerk_cases.items():
+        r = solve(problem.replace(solver={"tol": None}), "jerk", 200)
         assert r.info["attempts"] == [("fast", "Solve_Succeeded", r.iterations)], name
         assert r.iterations < 60, (name, r.iterations)

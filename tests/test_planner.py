@@ -91,12 +91,18 @@ def test_columns_are_time_derivatives(battery, tmp_path):
         d = r.sample()
         t = d["t"][:-1]
         dt = np.diff(t)
+        # a difference across a grid node compares a derivative that jumps there (the
+        # convex profile's jerk): those windows are left out
+        k = np.searchsorted(r.profile.t, t)
+        smooth = k[1:] == k[:-1]
 
-        def check(x, xd, scale, dt=dt, method=method):
+        def check(x, xd, scale, dt=dt, method=method, smooth=smooth):
             fd = np.diff(x[:-1]) / dt
             ref = 0.5 * (xd[:-2] + xd[1:-1])
-            ok = np.abs(fd - ref) <= 1e-3 * scale  # central-difference error ~ h^2 x''' / 12
-            assert np.mean(ok) > 0.995, (method, np.max(np.abs(fd - ref)))
+            err = np.abs(fd - ref)[smooth]
+            # central-difference error ~ h^2 x(3) / 12 at h = 5e-5 s: ~1e-6 of the scale
+            assert np.max(err) <= 1e-4 * scale, (method, np.max(err) / scale)
+            assert np.mean(smooth) > 0.5  # the check ran on most of the samples
 
         check(d["s"], d["sd"], np.max(np.abs(d["sd"])))
         check(d["sd"], d["sdd"], np.max(np.abs(d["sdd"])))
@@ -113,9 +119,10 @@ def test_convex_converges_with_N(cases):
 
     The order is the least-squares slope over four doublings (50 … 800): single doublings
     scatter (1.2 to 2.6 measured) where a switch point moves across a node or the bound
-    back-off switches on at one N and not the next; a first-order scheme would give ~1."""
-    problem = cases["battery"]
-    ref = solve(problem, "phase_plane", 400).traversal_time
+    back-off switches on at one N and not the next; a first-order scheme would give ~1.
+    On fixed grids (solver.tol null: no refinement)."""
+    problem = cases["battery"].replace(solver={"tol": None})
+    ref = solve(problem, "phase_plane", 2000).traversal_time
     Ns = (50, 100, 200, 400, 800)
     errs = np.array([solve(problem, "convex", N).traversal_time / ref - 1 for N in Ns])
     assert np.all(errs > -1e-6)

@@ -43,15 +43,16 @@ class Solvers:
         return self._nlps[key]
 
     def solve(self, nlp, data, option_set: str, max_iter: int,
-              warm: Solution | None = None) -> tuple[Solution, list]:
+              warm: Solution | None = None, fallback: bool = True) -> tuple[Solution, list]:
         """Solve with the configured solver; returns the solution and the attempts made
         [(solver, status message, iterations)]. The fast solver's failures fall back to
-        Ipopt with the same option set."""
+        Ipopt with the same option set, unless fallback is False (a solve that only
+        refines a result already found)."""
         attempts = []
         if self.nlp_solver == "fast":
             sol = self.fast.solve(nlp, data, option_set, max_iter, warm)
             attempts.append((sol.solver, sol.message, sol.iterations))
-            if sol.status.ok or sol.status.value == "infeasible" and sol.stats.get("certain"):
+            if sol.status.ok or not fallback:
                 return sol, attempts
         sol = self.ipopt.solve(nlp, data, option_set, max_iter, warm)
         attempts.append((sol.solver, sol.message, sol.iterations))

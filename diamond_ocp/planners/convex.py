@@ -10,7 +10,6 @@ hold to everywhere.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
@@ -81,16 +80,18 @@ def plan_convex(problem, N: int, dyn=None, solvers=None) -> Result:
     tol = problem.solver.tol
     if tol is None:
         return solve_convex(problem, N, dyn, solvers, grid=grid)
-    # the coarse solve only feeds the error estimate: no back-off, a looser tolerance
+    # the coarse solve only feeds the error estimate: no back-off, a looser tolerance;
+    # the solves of the refinement (role "estimate", "refine") do not fall back to Ipopt
     result, ref = refine.adaptive(
-        lambda g, coarse: solve_convex(problem, len(g) - 1, dyn, solvers, backoff=not coarse,
-                                       grid=g), grid, tol, N, keep=dyn.path.joints)
-    return dataclasses.replace(result, solve_time=time.perf_counter() - t0,
-                               info={**result.info, **ref.info(), "initial_N": N})
+        lambda g, role: solve_convex(problem, len(g) - 1, dyn, solvers,
+                                     backoff=role != "estimate", grid=g,
+                                     fallback=role == "main"), grid, tol, N,
+        keep=dyn.path.joints)
+    return refine.finish(result, ref, tol, N, t0)
 
 
 def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True,
-                 grid=None) -> Result:
+                 grid=None, fallback: bool = True) -> Result:
     """Time-optimal trajectory under every limit of order ≤ 2 (convex NLP) on one grid
     (default: make_grid's of N intervals).
 
@@ -116,7 +117,8 @@ def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True,
     warm = None
     while True:
         data = nlp.data(dyn, grid, limits, guess, factors, nodes=nodes, mids=mids)
-        sol, tried = solvers.solve(nlp.nlp, data, option_set, problem.solver.max_iter, warm)
+        sol, tried = solvers.solve(nlp.nlp, data, option_set, problem.solver.max_iter, warm,
+                                   fallback)
         attempts += tried
         b, a, _, _ = nlp.split(sol.x)
         b = b.copy()

@@ -93,10 +93,10 @@ def plan_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
         result = solve_jerk_on(problem, start.grid, start, dyn, solvers)
         return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
     result, ref = refine.adaptive(
-        lambda g, coarse: solve_jerk_on(problem, g, start, dyn, solvers), start.grid, tol, N,
+        lambda g, role: solve_jerk_on(problem, g, start, dyn, solvers,
+                                      fallback=role == "main"), start.grid, tol, N,
         keep=start.grid[np.isin(start.grid, dyn.path.joints)])
-    return dataclasses.replace(result, solve_time=time.perf_counter() - t0,
-                               info={**result.info, **ref.info(), "initial_N": N})
+    return refine.finish(result, ref, tol, N, t0)
 
 
 def solve_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
@@ -148,9 +148,11 @@ class JerkStart:
         return np.maximum.accumulate(t)
 
 
-def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers) -> Result:
+def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
+                  fallback: bool = True) -> Result:
     """The jerk NLP (nlp/jerk.py) on a grid of path parameters, started from the convex
-    solution at the same points, slowed down START_TIME_SCALE times."""
+    solution at the same points, slowed down START_TIME_SCALE times; fallback: Ipopt and
+    the fallback option set where the first attempt fails."""
     t0 = time.perf_counter()
     limits = active_limits(problem.limits)
     N = len(grid) - 1
@@ -164,8 +166,9 @@ def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers) -> 
     data = nlp.data(dyn, grid, limits, (sd / lam) ** 2, sdd / lam**2, h * lam,
                     s_check.reshape(N, -1))
     max_iter = problem.solver.max_iter
-    sol, attempts = solvers.solve(nlp.nlp, data, "jerk", min(max_iter, JERK_PRIMARY_MAX_ITER))
-    if not sol.status.ok:
+    sol, attempts = solvers.solve(nlp.nlp, data, "jerk", min(max_iter, JERK_PRIMARY_MAX_ITER),
+                                  fallback=fallback)
+    if not sol.status.ok and fallback:
         sol, more = solvers.solve(nlp.nlp, data, "jerk_fallback", max_iter)
         attempts += more
     _, a, c, h = nlp.split(sol.x)

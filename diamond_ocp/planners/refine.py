@@ -18,9 +18,13 @@ different kinds.
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..errors import InfeasibleError, SolverError
 
 ORDER = 2.0        # the transcriptions' order in Δs (measured 1.2–2.6 between doublings
                    # of the convex grid, erratic where a switch crosses a node)
@@ -39,14 +43,28 @@ class Refinement:
     """What the refinement did: the estimated relative error of T, the final number of
     intervals, the bisection rounds, and the estimates per interval of the final grid."""
 
-    error_estimate: float
+    error_estimate: float | None
     N: int
     rounds: int
-    local: np.ndarray
+    local: np.ndarray | None
+    stopped: str = ""   # why the refinement stopped short of the tolerance, if it did
 
     def info(self) -> dict:
         return {"error_estimate": self.error_estimate, "refinement_rounds": self.rounds,
                 "final_N": self.N}
+
+
+def finish(result, ref: Refinement, tol: float, n_initial: int, t0: float):
+    """The final Result with the refinement's figures, the whole time, and a warning where
+    the estimate is above tol."""
+    warnings = list(result.warnings)
+    if ref.error_estimate is None or ref.error_estimate > tol:
+        est = "unknown" if ref.error_estimate is None else f"{ref.error_estimate:.1e}"
+        warnings.append(f"solver.tol = {tol:g} not reached: estimated relative error of T "
+                        f"{est} ({ref.stopped or 'the refinement rounds ran out'})")
+    return dataclasses.replace(result, solve_time=time.perf_counter() - t0,
+                               warnings=tuple(warnings),
+                               info={**result.info, **ref.info(), "initial_N": n_initial})
 
 
 def coarse_of(grid: np.ndarray, keep=()) -> np.ndarray:
@@ -98,13 +116,19 @@ def _local_from(coarse_profile, fine_profile, coarse_grid, fine_grid) -> np.ndar
 
 
 def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
-    """Solve to the tolerance: solve_on(grid, estimate_only) -> Result for any grid (the
-    coarse solve, which only feeds the estimate, may be a looser one); returns the final
-    Result and the Refinement. n_base: the configured N (the bucket size); keep: path
-    parameters that stay nodes of the coarse grid (segment joints)."""
+    """Solve to the tolerance: solve_on(grid, role) -> Result for any grid, role "main"
+    (the configured grid: its failures are the solve's), "estimate" (the coarse solve,
+    which only feeds the estimate: it may be a looser one) or "refine" (a refined grid);
+    returns the final Result and the Refinement. A failed estimate or refinement solve
+    ends the refinement with the last result (and says so). n_base: the configured N (the
+    bucket size); keep: path parameters that stay nodes of the coarse grid (joints)."""
     coarse = coarse_of(grid, keep)
-    r_c = solve_on(coarse, True)
-    r = solve_on(grid, False)
+    r = solve_on(grid, "main")
+    try:
+        r_c = solve_on(coarse, "estimate")
+    except (InfeasibleError, SolverError) as exc:
+        return r, Refinement(None, len(grid) - 1, 0, None,
+                             f"the coarse solve of the estimate failed: {exc}")
     local = _local_from(r_c.profile, r.profile, coarse, grid)
     rounds = 0
     step = max(1, n_base // BUCKETS)
@@ -119,7 +143,12 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
                        max(step, int(GROWTH * len(local)) // step * step))
         which = np.sort(order[:n_bisect])
         new_grid = bisect(grid, which)
-        r_new = solve_on(new_grid, False)
+        try:
+            r_new = solve_on(new_grid, "refine")
+        except (InfeasibleError, SolverError) as exc:
+            return r, Refinement(float(SAFETY * np.sum(local) / r.traversal_time),
+                                 len(grid) - 1, rounds, local,
+                                 f"a refined solve failed: {exc}")
         # the bisected intervals: new estimates from the two solves on them
         old_t = interval_times(r.profile, grid)
         new_t = interval_times(r_new.profile, grid)
