@@ -25,6 +25,12 @@ def convex(problem):
     return problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
 
 
+def fixed(problem):
+    """On the configured grid (no refinement: its choices follow the solutions, so two
+    solvers that agree to 1e-10 may refine a little differently)."""
+    return problem.replace(solver={"tol": None})
+
+
 @pytest.fixture(scope="module")
 def planners():
     return Planner(nlp_solver="fast"), Planner(nlp_solver="ipopt")
@@ -34,7 +40,7 @@ def planners():
     "battery", "right_to_left", "unequal_heights", "off_centre_big_corner",
     "heavy_payload_weak_motor", "bigger_robot", "arm_through_pi", "no_velocity_limit"])
 def test_convex_reaches_ipopts_optimum(battery, planners, name):
-    problem = convex(variants(battery)[name])
+    problem = fixed(convex(variants(battery)[name]))
     fast, ipopt = planners
     rf, ri = fast.solve(problem), ipopt.solve(problem)
     assert rf.nlp_solver == "fast" and ri.nlp_solver == "ipopt"
@@ -44,14 +50,27 @@ def test_convex_reaches_ipopts_optimum(battery, planners, name):
     assert np.max(np.abs(sd_f - sd_i)) < SD_TOL * np.max(sd_i), name
 
 
+@pytest.mark.parametrize("N", [100, 101, 150, 200, 400])
+def test_norm_rows_solve_on_every_grid(battery, planners, N):
+    """With the Cartesian limits (norm rows ‖a‖ ≤ accel_max, ‖v‖ ≤ speed_max) both solvers
+    reach the same optimum on every grid: unscaled, the squared rows (~400 m²/s⁴) carried
+    rounding above the solvers' tolerances and both failed on some N (rows.py)."""
+    problem = fixed(convex(battery)).replace(limits={"accel_max": 20.0, "speed_max": 1.6},
+                                             solver={"N": N})
+    fast, ipopt = planners
+    rf, ri = fast.solve(problem), ipopt.solve(problem)
+    assert rf.nlp_solver == "fast" and ri.nlp_solver == "ipopt"
+    assert abs(rf.traversal_time / ri.traversal_time - 1) < T_TOL, N
+
+
 def _captured_jerk_nlp(problem):
     """The jerk NLP and its data as the jerk planner builds them (fast pipeline)."""
     seen = {}
     real = S.Solvers.solve
 
-    def spy(self, nlp, data, option_set, max_iter, warm=None):
+    def spy(self, nlp, data, option_set, max_iter, warm=None, fallback=True):
         seen.setdefault(option_set, (nlp, data))
-        return real(self, nlp, data, option_set, max_iter, warm)
+        return real(self, nlp, data, option_set, max_iter, warm, fallback)
 
     S.Solvers.solve = spy
     try:
@@ -168,7 +187,7 @@ def test_an_infeasible_nlp_is_infeasible_error_not_a_crash(battery, monkeypatch)
 
 def test_ipopt_reproduces_the_reference_figures(battery):
     """solver.nlp_solver: ipopt gives the battery figures of the README (6 digits)."""
-    p = battery.replace(solver={"nlp_solver": "ipopt"})
+    p = fixed(battery.replace(solver={"nlp_solver": "ipopt"}))
     assert round(Planner(p).solve(convex(p)).traversal_time, 6) == 0.226564
     assert round(Planner(p).solve(p).traversal_time, 6) == 0.296770
 

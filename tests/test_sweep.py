@@ -85,7 +85,8 @@ def test_dask_local_cluster_gives_the_same_rows(serial_rows, tmp_path, battery):
 
 
 def test_a_worker_builds_its_transcription_once_per_N(battery, monkeypatch):
-    """Tasks of the same (method, N) in one process share one built transcription."""
+    """Tasks of the same (method, N) in one process share one built transcription; with
+    the refinement on, every grid size is built once however many tasks use it."""
     from diamond_ocp import plan
     from diamond_ocp.nlp import solvers
     from diamond_ocp.studies.sweep_task import run_task
@@ -95,12 +96,19 @@ def test_a_worker_builds_its_transcription_once_per_N(battery, monkeypatch):
     monkeypatch.setattr(plan, "_shared", {})
     monkeypatch.setattr(solvers, "ConvexNLP", lambda N, sh: built.append(N) or real(N, sh))
     base = battery.to_dict()
+    base["solver"]["tol"] = None   # on the configured grid only
     rows = [run_task(base, i, {"path.place[0]": x}, "convex", 40)
             for i, x in enumerate((0.12, 0.15, 0.18))]
     assert [r["status"] for r in rows] == ["optimal"] * 3
     assert built == [40]
     run_task(base, 3, {"path.place[0]": 0.15}, "convex", 50)
     assert built == [40, 50]
+    built.clear()
+    base["solver"]["tol"] = 1e-4   # refined: grids of other sizes, each built once
+    rows = [run_task(base, i, {"path.place[0]": x}, "convex", 40)
+            for i, x in enumerate((0.12, 0.15, 0.18, 0.15))]
+    assert [r["status"] for r in rows] == ["optimal"] * 4
+    assert len(built) > 0 and len(built) == len(set(built)), built
 
 
 def test_unreachable_scheduler_is_an_input_error(tmp_path, capsys, monkeypatch):

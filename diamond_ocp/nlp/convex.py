@@ -148,7 +148,7 @@ class ConvexNLP:
         spd = [lim for lim in limits if lim.order == 1]
         cols_i = [ds[:, None]] + [R.columns(lim, mids) for lim in acc]
         for lim in spd:
-            g = lim.coefficients(mids)["sd"]
+            g = lim.coefficients(mids)["sd"] / lim.bound   # in units of the bound (rows.py)
             cols_i.append(np.sum(g**2, axis=2))
         Q_i = np.concatenate(cols_i, axis=1)
         Q_n = (np.concatenate([R.columns(lim, nodes) for lim in acc], axis=1) if acc
@@ -162,17 +162,16 @@ class ConvexNLP:
         for lim, sh in zip(acc + spd, self._acc + self._spd):
             f_int = factors.get(lim.name, ones)
             f_node = np.minimum(np.append(f_int, 1.0), np.insert(f_int, 0, 1.0))
-            bound_mid = lim.bound * f_int
             if lim.order == 2:
-                lo, hi = R.row_bounds(sh, bound_mid)
+                lo, hi = R.row_bounds(lim, f_int)
                 lbg[rows[f"{lim.name}@mid"]] = lo[:, None]
                 ubg[rows[f"{lim.name}@mid"]] = hi[:, None]
-                lo, hi = R.row_bounds(sh, lim.bound * f_node)
+                lo, hi = R.row_bounds(lim, f_node)
                 lbg[rows[f"{lim.name}@node"]] = lo[:, None]
                 ubg[rows[f"{lim.name}@node"]] = hi[:, None]
             else:
                 lbg[rows[f"{lim.name}@mid"]] = -np.inf
-                ubg[rows[f"{lim.name}@mid"]] = (bound_mid**2)[:, None]
+                ubg[rows[f"{lim.name}@mid"]] = (f_int**2)[:, None]
         for name in ("cone@mid", "cone@node"):
             lbg[rows[name]] = -np.inf
         ub_b = np.full(N + 1, np.inf)

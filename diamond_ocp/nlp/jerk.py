@@ -237,7 +237,7 @@ class JerkNLP:
                 lbg[r[:, 0::2]], ubg[r[:, 0::2]] = -np.inf, 0.0
                 lbg[r[:, 1::2]], ubg[r[:, 1::2]] = 0.0, np.inf
                 continue
-            lo, hi = R.row_bounds(sh, lim.bound * f_int)
+            lo, hi = R.row_bounds(lim, f_int)
             names = [f"{lim.name}@check{j}" for j in range(P)]
             if sh.order == 3:
                 names += [f"{lim.name}@start", f"{lim.name}@end"]
@@ -245,7 +245,7 @@ class JerkNLP:
                 lbg[rows[name]], ubg[rows[name]] = lo[:, None], hi[:, None]
             if sh.order == 2:
                 f_node = np.minimum(np.append(f_int, 1.0), np.insert(f_int, 0, 1.0))
-                lo, hi = R.row_bounds(sh, lim.bound * f_node)
+                lo, hi = R.row_bounds(lim, f_node)
                 lbg[rows[f"{lim.name}@node"]] = lo[:, None]
                 ubg[rows[f"{lim.name}@node"]] = hi[:, None]
         ub_b = np.full(N + 1, np.inf)

@@ -3,8 +3,11 @@
 A limit enters a block through the coefficient arrays of its monomials at the block's
 evaluation points (numbers, in the parameter vector) and the path state there (symbols): its
 row value is Σ coefficient · monomial, written here once for both transcriptions. A scalar
-row (d = 1) is the value itself, bounded by ±bound; a norm row (d > 1) is ‖value‖², bounded
-by bound² (a convex quadratic for the acceleration level).
+row (d = 1) is the value itself, bounded by ±bound; a norm row (d > 1) is ‖value/bound‖²,
+bounded by 1 (a convex quadratic for the acceleration level). The norm rows are scaled by
+the bound (their coefficients are divided by it) because the square of a dimensional value
+(‖a‖² ~ 400 m²/s⁴) carries rounding errors above the solvers' tolerances: unscaled, Ipopt
+and the fast solver both stalled on some grids with limits.accel_max set.
 """
 
 from __future__ import annotations
@@ -62,14 +65,16 @@ def columns(limit: Limit, c: Coefficients, derivative: bool = False) -> np.ndarr
     co = limit.coefficients(c.derivative() if derivative else c)
     sh = shape(limit)
     n = len(c.s)
+    unit = limit.bound if sh.d > 1 else 1.0
     return np.concatenate([np.broadcast_to(co[m], (n, sh.m, sh.d)).reshape(n, -1)
-                           for m in sh.monomials], axis=1)
+                           for m in sh.monomials], axis=1) / unit
 
 
 def value(sh: Shape, q, sd, sdd=0.0, sddd=0.0, slope=None, u=0.0):
     """The limit's row values (m·d entries, row-major) as SX from its parameters q (width
     entries) at the path state (ṡ, s̈, s⃛); with ``slope`` (width entries, the coefficients'
-    s-derivatives) the coefficients are q + slope·u (first-order Taylor expansion)."""
+    s-derivatives) the coefficients are q + slope·u (first-order Taylor expansion). Norm
+    rows come out in units of the bound (``columns``)."""
     k = sh.m * sh.d
     out = 0
     for i, name in enumerate(sh.monomials):
@@ -98,13 +103,14 @@ def constraint_rows(sh: Shape, values):
     return [ca.sumsqr(values[j * sh.d: (j + 1) * sh.d]) for j in range(sh.m)]
 
 
-def row_bounds(sh: Shape, bound):
-    """(lower, upper) bounds of the NLP rows for a limit bound (array, broadcast): ±bound
-    (d = 1) or (−inf, bound²) (d > 1)."""
-    bound = np.asarray(bound, dtype=float)
-    if sh.d == 1:
-        return -bound, bound
-    return np.full(bound.shape, -np.inf), bound**2
+def row_bounds(limit: Limit, factor):
+    """(lower, upper) bounds of the NLP rows of a limit whose bound is multiplied by factor
+    (array, broadcast; the back-off): ±bound·factor (d = 1) or (−inf, factor²) (d > 1, the
+    rows are in units of the bound)."""
+    factor = np.asarray(factor, dtype=float)
+    if shape(limit).d == 1:
+        return -limit.bound * factor, limit.bound * factor
+    return np.full(factor.shape, -np.inf), factor**2
 
 
 class Params:

@@ -79,7 +79,7 @@ def plan_convex(problem, N: int, dyn=None, solvers=None) -> Result:
     grid = make_grid(dyn.path, N)
     tol = problem.solver.tol
     if tol is None:
-        return solve_convex(problem, N, dyn, solvers, grid=grid)
+        return refine.verified(solve_convex(problem, N, dyn, solvers, grid=grid))
     # the coarse solve only feeds the error estimate: no back-off, a looser tolerance;
     # the solves of the refinement (role "estimate", "refine") do not fall back to Ipopt
     result, ref = refine.adaptive(
@@ -87,6 +87,8 @@ def plan_convex(problem, N: int, dyn=None, solvers=None) -> Result:
                                      backoff=role != "estimate", grid=g,
                                      fallback=role == "main"), grid, tol, N,
         keep=dyn.path.joints)
+    result = refine.verified(result, lambda g, role: solve_convex(
+        problem, len(g) - 1, dyn, solvers, grid=g, fallback=False), result.profile.s)
     return refine.finish(result, ref, tol, N, t0)
 
 

@@ -90,12 +90,14 @@ def plan_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
     start = JerkStart.of(problem, N, dyn, solvers)
     tol = problem.solver.tol
     if tol is None:
-        result = solve_jerk_on(problem, start.grid, start, dyn, solvers)
+        result = refine.verified(solve_jerk_on(problem, start.grid, start, dyn, solvers))
         return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
     result, ref = refine.adaptive(
         lambda g, role: solve_jerk_on(problem, g, start, dyn, solvers,
                                       fallback=role == "main"), start.grid, tol, N,
         keep=start.grid[np.isin(start.grid, dyn.path.joints)])
+    result = refine.verified(result, lambda g, role: solve_jerk_on(
+        problem, g, start, dyn, solvers, fallback=False), result.profile.s)
     return refine.finish(result, ref, tol, N, t0)
 
 

@@ -25,10 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InfeasibleError, SolverError
+from ..result import LIMIT_TOL
+from ..status import Status
 
 ORDER = 2.0        # the transcriptions' order in Δs (measured 1.2–2.6 between doublings
                    # of the convex grid, erratic where a switch crosses a node)
-MAX_ROUNDS = 4     # bisection rounds after the first estimate
+MAX_ROUNDS = 8     # bisection rounds after the first estimate (a small N needs more)
 BUCKETS = 8        # refined grids grow by multiples of N/BUCKETS intervals, so that the
                    # built NLPs of a few sizes serve every task
 SAFETY = 2.0       # the estimate reported and held to tol: the Richardson sum with order 2
@@ -36,6 +38,10 @@ SAFETY = 2.0       # the estimate reported and held to tol: the Richardson sum w
                    # test tasks, where the order drops near switches)
 MARGIN = 0.5       # bisect until the predicted error is below MARGIN·tol ...
 GROWTH = 0.5       # ... but at most this share of the intervals per round
+LIMIT_ROUNDS = 2   # bisections of the intervals whose verified peaks break a limit
+MAX_GROWTH = 8     # the refined grid has at most this many times the configured intervals
+STALL = 0.8        # a round that leaves the estimate above this share of the last one
+                   # ends the refinement (the estimate no longer follows the grid)
 
 
 @dataclass
@@ -52,6 +58,33 @@ class Refinement:
     def info(self) -> dict:
         return {"error_estimate": self.error_estimate, "refinement_rounds": self.rounds,
                 "final_N": self.N}
+
+
+def verified(result, solve_on=None, grid=None):
+    """The result if its verified peaks (Result.verification) keep every enforced limit to
+    LIMIT_TOL; else, with solve_on, the grid bisected where they do not and solved again
+    (LIMIT_ROUNDS times at most); else SolverError with status limits_exceeded."""
+    for round_ in range(LIMIT_ROUNDS + 1):
+        chk = result.verification
+        n = len(result.profile.dt)
+        worst = np.zeros(n)
+        for lim in result.limits:
+            if lim.name in result.enforced:
+                worst = np.maximum(worst, np.max(chk.per_interval(lim, n), axis=1))
+        bad = np.flatnonzero(worst > 1 + LIMIT_TOL)
+        if not len(bad):
+            return result
+        if solve_on is None or grid is None or round_ == LIMIT_ROUNDS:
+            break
+        grid = bisect(grid, bad)
+        result = solve_on(grid, "refine")
+    excess = {str(lim): float(np.max(chk.ratio(lim))) - 1 for lim in result.limits
+              if lim.name in result.enforced}
+    name, value = max(excess.items(), key=lambda kv: kv[1])
+    failed = dataclasses.replace(result, status=Status.LIMITS_EXCEEDED)
+    raise SolverError(f"{result.method}: the trajectory breaks {name} by {100 * value:.2f} % "
+                      f"between the grid nodes (more than {100 * LIMIT_TOL:g} %): raise "
+                      "solver.N or set solver.tol", result=failed)
 
 
 def finish(result, ref: Refinement, tol: float, n_initial: int, t0: float):
@@ -132,7 +165,17 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
     local = _local_from(r_c.profile, r.profile, coarse, grid)
     rounds = 0
     step = max(1, n_base // BUCKETS)
+    last = np.inf
     while SAFETY * np.sum(local) > tol * r.traversal_time and rounds < MAX_ROUNDS:
+        if np.sum(local) > STALL * last:
+            return r, Refinement(float(SAFETY * np.sum(local) / r.traversal_time),
+                                 len(grid) - 1, rounds, local,
+                                 "the estimate stopped decreasing with the grid")
+        if len(grid) - 1 >= MAX_GROWTH * n_base:
+            return r, Refinement(float(SAFETY * np.sum(local) / r.traversal_time),
+                                 len(grid) - 1, rounds, local,
+                                 f"the grid reached {MAX_GROWTH} times solver.N")
+        last = np.sum(local)
         target = MARGIN * tol * r.traversal_time / SAFETY
         order = np.argsort(-local)
         # bisecting an interval divides its error by about 2^p
