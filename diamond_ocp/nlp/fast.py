@@ -62,7 +62,9 @@ MODES = {
     "jerk_fallback": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7,
                       "mu_init": 1e-1},
 }
-ACCEPTABLE_ITER = 15     # iterations at the acceptable level before stopping there
+ACCEPTABLE_ITER = 15     # iterations at the acceptable level before stopping there, or
+                         # without improving on the best iterate at that level (a solve
+                         # that reached ~1e-10 and then only rounds: that iterate is kept)
 SCALING_GRADIENT = 100.0  # Ipopt's nlp_scaling_max_gradient
 MULTIPLIER_INIT_MAX = 1e3  # least-squares equality multipliers larger than this: start at 0
 
@@ -575,15 +577,32 @@ class _Run:
         return y if np.all(np.isfinite(y)) else None
 
     def run(self):
+        """The iterations; the best iterate at the acceptable level is returned as
+        acceptable where the solve stalls or fails after it."""
+        self.best, self.it = None, 0
+        try:
+            return self._iterate()
+        except _Failure:
+            if self.best is None:
+                raise
+            return self._best()
+
+    def _best(self):
+        """The best acceptable iterate, with the iterations done in all."""
+        status, x, f, _, message, lam = self.best
+        return status, x, f, self.it, message, lam
+
+    def _iterate(self):
         self.start()
         a, mode = self.a, self.mode
         tol, acc_tol = mode["tol"], mode["acceptable_tol"]
         state = {"dw_last": 0.0, "it": 0}
         mu = mode.get("mu_init", 0.1)
-        acceptable = 0
+        acceptable = since_best = 0
+        best_E = np.inf
         filt = []
         for it in range(self.max_iter + 1):
-            state["it"] = it
+            state["it"] = self.it = it
             if not (np.isfinite(self.f) and np.all(np.isfinite(a["g"]))):
                 raise _Failure("the functions returned NaN or inf", a["v"][:self.n_x], it)
             E0 = self.errors(0.0)[0]
@@ -592,6 +611,13 @@ class _Run:
             acceptable = acceptable + 1 if E0 <= acc_tol else 0
             if acceptable >= ACCEPTABLE_ITER:
                 return self._done(Status.ACCEPTABLE, it, "Solved_To_Acceptable_Level")
+            if E0 <= acc_tol and E0 < best_E:
+                best_E, since_best = E0, 0
+                self.best = self._done(Status.ACCEPTABLE, it, "Solved_To_Acceptable_Level")
+            else:
+                since_best += 1
+            if self.best is not None and since_best >= ACCEPTABLE_ITER:
+                return self._best()
             if it == self.max_iter:
                 break
             if mode["mehrotra"]:
@@ -608,6 +634,8 @@ class _Run:
             # Σ kept close to the primal one (Ipopt eq. 16) in the line-search mode
             self.step(d, alpha_p, alpha_y, alpha_d, mu, 0.0 if mode["mehrotra"] else KAPPA_SIGMA)
             self.evaluate()
+        if self.best is not None:
+            return self._best()
         return self._done(Status.MAX_ITER, self.max_iter, "Maximum_Iterations_Exceeded")
 
     def step(self, d, alpha_p, alpha_y, alpha_d, mu, clip):

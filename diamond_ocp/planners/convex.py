@@ -80,15 +80,12 @@ def plan_convex(problem, N: int, dyn=None, solvers=None) -> Result:
     tol = problem.solver.tol
     if tol is None:
         return refine.verified(solve_convex(problem, N, dyn, solvers, grid=grid))
-    # the coarse solve only feeds the error estimate: no back-off, a looser tolerance;
-    # the solves of the refinement (role "estimate", "refine") do not fall back to Ipopt
-    result, ref = refine.adaptive(
-        lambda g, role: solve_convex(problem, len(g) - 1, dyn, solvers,
-                                     backoff=role != "estimate", grid=g,
-                                     fallback=role == "main"), grid, tol, N,
-        keep=dyn.path.joints)
-    result = refine.verified(result, lambda g, role: solve_convex(
-        problem, len(g) - 1, dyn, solvers, grid=g, fallback=False), result.profile.s)
+    # the coarse solve only feeds the error estimate: no back-off
+    solve_on = refine.with_fallback(lambda g, role, fallback: solve_convex(
+        problem, len(g) - 1, dyn, solvers, backoff=role != "estimate", grid=g,
+        fallback=fallback))
+    result, ref = refine.adaptive(solve_on, grid, tol, N, keep=dyn.path.joints)
+    result = refine.verified(result, solve_on, result.profile.s)
     return refine.finish(result, ref, tol, N, t0)
 
 

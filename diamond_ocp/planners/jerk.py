@@ -92,12 +92,11 @@ def plan_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
     if tol is None:
         result = refine.verified(solve_jerk_on(problem, start.grid, start, dyn, solvers))
         return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
-    result, ref = refine.adaptive(
-        lambda g, role: solve_jerk_on(problem, g, start, dyn, solvers,
-                                      fallback=role == "main"), start.grid, tol, N,
-        keep=start.grid[np.isin(start.grid, dyn.path.joints)])
-    result = refine.verified(result, lambda g, role: solve_jerk_on(
-        problem, g, start, dyn, solvers, fallback=False), result.profile.s)
+    solve_on = refine.with_fallback(lambda g, role, fallback: solve_jerk_on(
+        problem, g, start, dyn, solvers, fallback=fallback))
+    result, ref = refine.adaptive(solve_on, start.grid, tol, N,
+                                  keep=start.grid[np.isin(start.grid, dyn.path.joints)])
+    result = refine.verified(result, solve_on, result.profile.s)
     return refine.finish(result, ref, tol, N, t0)
 
 

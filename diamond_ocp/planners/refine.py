@@ -37,11 +37,14 @@ SAFETY = 2.0       # the estimate reported and held to tol: the Richardson sum w
                    # times this (alone it undershot the true error by up to 2.2x on the
                    # test tasks, where the order drops near switches)
 MARGIN = 0.5       # bisect until the predicted error is below MARGIN·tol ...
-GROWTH = 0.5       # ... but at most this share of the intervals per round
+GROWTH = 0.5       # ... but at most this share of the intervals per round, ...
+COARSE = 30.0      # ... or all of them while the estimate is above COARSE·tol (a coarse
+                   # grid, whose estimate is pre-asymptotic: N = 10 is 6 % off)
 LIMIT_ROUNDS = 2   # bisections of the intervals whose verified peaks break a limit
 MAX_GROWTH = 8     # the refined grid has at most this many times the configured intervals
-STALL = 0.8        # a round that leaves the estimate above this share of the last one
-                   # ends the refinement (the estimate no longer follows the grid)
+MAX_FLOOR = 1600   # ... or this many, if more (a small solver.N may still reach tol)
+STALL = 0.8        # two rounds in a row that leave the estimate above this share of the
+                   # last one end the refinement (the estimate no longer follows the grid)
 
 
 @dataclass
@@ -58,6 +61,16 @@ class Refinement:
     def info(self) -> dict:
         return {"error_estimate": self.error_estimate, "refinement_rounds": self.rounds,
                 "final_N": self.N}
+
+
+def with_fallback(solve):
+    """solve(grid, role, fallback) -> Result as the solve_on(grid, role) of ``adaptive``
+    and ``verified``: the main solve may fall back to Ipopt, the others (which only refine
+    a result already found) may not. Where the fast solver fails on a refined grid, the
+    refinement stops with the last result and a warning: letting Ipopt take over there
+    cost minutes on the tasks where the fast solver fails (jerk_max ≥ 1e6 m/s³, where
+    Ipopt needs up to ~1800 iterations per solve)."""
+    return lambda grid, role: solve(grid, role, role == "main")
 
 
 def verified(result, solve_on=None, grid=None):
@@ -165,17 +178,20 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
     local = _local_from(r_c.profile, r.profile, coarse, grid)
     rounds = 0
     step = max(1, n_base // BUCKETS)
-    last = np.inf
+    last, stalls = np.inf, 0
+    n_max = max(MAX_GROWTH * n_base, MAX_FLOOR)
     while SAFETY * np.sum(local) > tol * r.traversal_time and rounds < MAX_ROUNDS:
-        if np.sum(local) > STALL * last:
+        stalls = stalls + 1 if np.sum(local) > STALL * last else 0
+        if stalls >= 2:
             return r, Refinement(float(SAFETY * np.sum(local) / r.traversal_time),
                                  len(grid) - 1, rounds, local,
                                  "the estimate stopped decreasing with the grid")
-        if len(grid) - 1 >= MAX_GROWTH * n_base:
+        if len(grid) - 1 >= n_max:
             return r, Refinement(float(SAFETY * np.sum(local) / r.traversal_time),
                                  len(grid) - 1, rounds, local,
-                                 f"the grid reached {MAX_GROWTH} times solver.N")
+                                 f"the grid reached {n_max} intervals")
         last = np.sum(local)
+        share = 1.0 if SAFETY * last > COARSE * tol * r.traversal_time else GROWTH
         target = MARGIN * tol * r.traversal_time / SAFETY
         order = np.argsort(-local)
         # bisecting an interval divides its error by about 2^p
@@ -183,7 +199,7 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
         ok = np.flatnonzero(remaining <= target)
         need = int(ok[0]) + 1 if len(ok) else len(local)
         n_bisect = min(len(local), int(np.ceil(need / step)) * step,
-                       max(step, int(GROWTH * len(local)) // step * step))
+                       max(step, int(share * len(local)) // step * step))
         which = np.sort(order[:n_bisect])
         new_grid = bisect(grid, which)
         try:

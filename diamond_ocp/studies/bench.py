@@ -1,340 +1,1162 @@
-"""Benchmark: the planners against the phase-plane baseline, toppra and an industrial
-S-curve — traversal time, accuracy, limit violation at 1 kHz, solve time, memory (issue 5).
+"""Benchmark: the planners' speed and accuracy against toppra, the phase plane and
+an industrial S-curve, each figure against its target.
 
-    python -m diamond_ocp bench CONFIG [--out DIR]
+    python -m diamond_ocp bench CONFIG [--out DIR] [--quick]
 
-Timings are wall-clock on this machine: cold = first call with every cache emptied (model
-along the path, symbolic NLP and Ipopt solver built again, as in a fresh process but with
-the libraries loaded), warm = median of repeated calls with them reused.
+Protocol (all wall-clock, time.perf_counter, on this machine):
+- a new task is a solve in a warm process of a task the process has not seen. Warm: the
+  config's task and Settings.warmup other tasks were solved first, which builds what the
+  robot, N and the grid sizes the refinement reaches need. Not seen: the place point moves
+  by up to ±PLACE_SPAN in x from task to task, and the caches kept per task (path, dense
+  coefficients) are emptied before each timed call, so every method meets every task for
+  the first time;
+- a repeated task is the same problem solved again, those caches kept;
+- cold is the first call after plan.reset() with a new Planner (the compiled libraries are
+  loaded from the disk cache, not compiled);
+- figures are medians over the calls of a series; the subprocess rows (cold start, peak
+  memory) and the sweeps run in fresh processes with OPENBLAS_NUM_THREADS=1.
+Errors in T are against converged references: the phase plane at a large N without the
+jerk limit, the jerk method on the fixed grid (solver.tol = null) of the largest N of the
+scaling series with it. A "violation"
+is Result.worst_excess(): the largest relative excess of the verified trajectory over the
+limits the method enforces; above LIMIT_TOL (0.5 %) a trajectory does not count as keeping
+its limits.
+
+Where the config sets solver.tol (the grid refinement), the new-task rows are repeated on
+the fixed grid (solver.tol = null) to show what the refinement costs.
+
+--quick runs every section with fewer calls, a short N range, short sweeps and a loose
+solver.tol (QUICK.tol), and starts the subprocess rows at once to run beside the rest: its
+figures exercise the code, they are not measurements.
 """
 
 from __future__ import annotations
 
 import json
+import operator
+import os
 import platform
 import statistics
 import subprocess
 import sys
+import tempfile
+import threading
 import time
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import yaml
 
-from .config import Problem
-from .result import Result
+from .. import coefficients
+from .. import path as path_module
+from ..coefficients import PathDynamics
+from ..config import Problem
+from ..nlp.convex import ConvexNLP
+from ..nlp.jerk import JerkNLP
+from ..plan import Planner, reset
+from ..planners import convex as convex_planner
+from ..planners.phase_plane import solve_phase_plane
+from ..result import LIMIT_TOL, Result
+from . import executors, peers, sweep_task
 
-FULL_SWEEP = (25, 50, 100, 200, 400, 800, 1600, 3200)
-QUICK_SWEEP = (25, 50, 100)
-TOPPRA_SWEEP = (200, 800, 3200, 12800)
-ACCURACY_GOAL = 1e-4   # relative T error the "time to accuracy" comparison asks for
-LIMIT_GOAL = 5e-3      # and the largest limit excess at 1 kHz it allows
+BENCH_N = 200          # grid intervals of every row that names no other N
+PLACE_SPAN = 0.02      # m: new tasks move the place point within ±PLACE_SPAN in x
+SWEEP_SPAN = 0.05      # m: the sweeps' place points spread over ±SWEEP_SPAN in x
+ACCURACY_GOAL = 1e-4   # relative error of T that "time to accuracy" asks for
+SWEEP_WORKERS = 2
+SUBPROCESS_TIMEOUT = 600.0  # s, one subprocess row
+GOLDEN = (5**0.5 - 1) / 2
+# a comparison per rule: met = RULES[rule](value, limit)
+RULES = {"<=": operator.le, "<": operator.lt, ">=": operator.ge, "==": operator.eq}
 
 
-def violation(r: Result) -> float:
-    """Largest relative excess over the limits the method is meant to keep, at 1 kHz."""
-    s = r.summary()
-    ratios = [s["peak_torque_ratio"], s["peak_velocity_ratio"]]
-    if r.enforces_jerk or r.method == "s_curve":
-        ratios.append(s["peak_jerk_ratio"])
-    return max(0.0, max(x for x in ratios if x is not None) - 1.0)
+@dataclass(frozen=True)
+class Settings:
+    """How much of each section runs (FULL for the figures, QUICK for the tests)."""
+
+    calls: int               # new-task calls per headline row
+    table_calls: int         # warm calls per method-table row outside the headline
+    scaling_N: tuple         # grid sizes of the scaling and accuracy series
+    scaling_calls: int       # new-task calls per N (fewer above 800, see calls_at)
+    toppra_N: tuple          # grid sizes of toppra's accuracy series
+    reference_N: int         # phase-plane reference (100 Heun steps per interval)
+    sweep_tasks: tuple       # (convex, jerk) tasks per sweep, at most ...
+    sweep_budget: float      # ... and no more than finish in this many seconds
+    cold_runs: int           # fresh `solve` subprocesses
+    memory_N: int            # the jerk solve whose peak memory is measured
+    breakdown_calls: int     # new tasks whose time is broken down
+    overlap: bool            # subprocess rows run beside the in-process ones
+    warmup: int              # distinct tasks solved before a series (the grid sizes the
+                             # refinement reaches are built in a warm process)
+    tol: float | None = None  # solver.tol to bench with; None: the config's
+
+    def calls_at(self, N: int) -> int:
+        """Calls at N: scaling_calls up to N = 800, fewer above (at least 3)."""
+        return min(self.scaling_calls, max(3, round(self.scaling_calls * 800 / N)))
 
 
-def _timed(fn, repeats: int):
-    times = []
-    for _ in range(repeats):
+FULL = Settings(calls=15, table_calls=7, scaling_N=(100, 200, 400, 800, 1600, 3200),
+                scaling_calls=7, toppra_N=(200, 800, 3200, 12800), reference_N=2000,
+                sweep_tasks=(600, 240), sweep_budget=20.0, cold_runs=3, memory_N=3200,
+                breakdown_calls=7, overlap=False, warmup=5)
+# quick: a loose tolerance, so that the refinement stops at its first estimate
+QUICK = Settings(calls=2, table_calls=0, scaling_N=(100, 200, 400), scaling_calls=1,
+                 toppra_N=(200, 800), reference_N=400, sweep_tasks=(6, 4),
+                 sweep_budget=20.0, cold_runs=1,
+                 memory_N=400, breakdown_calls=1, overlap=True, warmup=0, tol=1e-2)
+
+
+def _say(text: str) -> None:
+    print(f"bench: {text}", file=sys.stderr, flush=True)
+
+
+# --- tasks and timing --------------------------------------------------------------------
+
+
+WARMUP_START = 1000  # index of the first warm-up task in the sequence (never a timed one)
+
+
+def new_tasks(problem: Problem, n: int, start: int = 1) -> list[Problem]:
+    """n tasks that differ from ``problem`` and from each other in the place point's x:
+    members start, start+1, … of a golden-ratio sequence over ±PLACE_SPAN."""
+    x0, y0 = problem.path.place
+    return [problem.replace(path={"place": [x0 + PLACE_SPAN * (2 * ((k * GOLDEN) % 1) - 1),
+                                            y0]}) for k in range(start, start + n)]
+
+
+def fixed_grid(problem: Problem) -> Problem:
+    """The problem solved on its N-interval grid alone (solver.tol = null: no refinement)."""
+    return problem if problem.solver.tol is None else problem.replace(solver={"tol": None})
+
+
+def forget_tasks() -> None:
+    """Empty the caches kept per task (paths, dense coefficients), keeping everything built
+    per robot and N: the next solve of any task is its first in this process."""
+    path_module.build_path.cache_clear()
+    path_module.corner_s1.cache_clear()
+    coefficients._fine.cache_clear()
+
+
+def time_calls(fn, tasks, fresh: bool = True) -> tuple[list, list]:
+    """Wall times [s] and results of fn(task) for each task; fresh: each as a new task."""
+    times, results = [], []
+    for task in tasks:
+        if fresh:
+            forget_tasks()
         t0 = time.perf_counter()
-        out = fn()
+        out = fn(task)
         times.append(time.perf_counter() - t0)
-    return out, statistics.median(times)
+        results.append(out)
+    return times, results
 
 
-def _cold_and_warm(make, repeats):
-    from . import solvers
-
-    solvers.clear_caches()  # cold: model, symbolic NLP and solver all built again
-    t0 = time.perf_counter()
-    r = make()
-    cold = time.perf_counter() - t0
-    r, warm = _timed(make, repeats)
-    return r, cold, warm
+def _median(xs):
+    xs = [x for x in xs if x is not None]
+    return statistics.median(xs) if xs else None
 
 
-def _peak_rss_of_solve(config: str, method: str, N: int) -> float:
-    """Peak resident memory [MB] of a fresh process that loads the config and solves."""
-    # VmHWM of the child's own address space (ru_maxrss would include the parent's RSS,
-    # which Linux carries over the fork)
-    code = ("from diamond_ocp import load_config, solve\n"
-            f"solve(load_config({config!r}), method={method!r}, N={N})\n"
-            "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0])")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
-    return int(out.stdout.split()[-2]) / 1024.0
+def _series(times, results, **info) -> dict:
+    """A timed series as a report row: median, spread, the T of each task."""
+    return {**info, "calls": len(times), "median": _median(times), "min": min(times),
+            "max": max(times), "times": times,
+            "T": [r.traversal_time for r in results],
+            "iterations": _median([r.iterations for r in results]),
+            "final_N": _median([r.N for r in results]),
+            "refinement_rounds": _median([r.info.get("refinement_rounds") for r in results]),
+            "solved_by": sorted({r.nlp_solver for r in results if r.nlp_solver})}
 
 
-_TIMERS = {"ipopt": "OverallAlgorithm", "linear_systems": "PDSystemSolverTotal",
-           "function_evaluations": "Function Evaluations"}
+def _error(result: Result, reference: float | None) -> float | None:
+    return None if reference is None else result.traversal_time / reference - 1.0
 
 
-def profile(make, kind: str) -> dict:
-    """Where one solve's time goes [s]: the whole call, building the Ipopt solver (CasADi's
-    derivatives), Ipopt's own time and, inside it, the primal-dual linear systems (MUMPS)
-    and the function evaluations (from Ipopt's timing statistics), and the rest (model
-    along the path, grids, checks, reconstruction). ``make`` must solve with an empty
-    solver cache; kind: the solver whose statistics are read ("convex" or "jerk")."""
-    import re
-    import tempfile
+# --- where the time goes -----------------------------------------------------------------
 
-    from . import solvers
 
-    with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / "ipopt.txt"
-        with solvers.ipopt_timing(log):
+class Probe:
+    """Exclusive wall time per category of the calls it wraps while active: a wrapped call
+    inside another counts for its own category only, so the categories and the rest add up
+    to the total. NLP solves are kept per option set with their iterations."""
+
+    def __init__(self):
+        self.times: dict = {}
+        self.solves: dict = {}
+        self._stack: list = []
+        self._undo: list = []
+
+    def wrap(self, owner, name: str, category) -> None:
+        """Time ``owner.name`` (a module function, a class's function or an instance's
+        method); category: a name, or a function of the call's arguments giving one."""
+        if not hasattr(owner, name):
+            return
+        had = name in vars(owner)
+        old = vars(owner).get(name)
+        fn = getattr(owner, name)
+        probe = self
+
+        def timed(*args, **kwargs):
+            cat = category(args, kwargs) if callable(category) else category
+            probe._stack.append(0.0)
             t0 = time.perf_counter()
-            r = make()
-            first = time.perf_counter() - t0
-            text = log.read_text()  # before the next build, which truncates the file
-            key = next(k for k in solvers._solver_cache if k[0] == kind)
+            try:
+                out = fn(*args, **kwargs)
+            finally:
+                dt = time.perf_counter() - t0
+                inner = probe._stack.pop()
+                probe.times[cat] = probe.times.get(cat, 0.0) + dt - inner
+                if probe._stack:
+                    probe._stack[-1] += dt
+            if cat.startswith("nlp_solve:"):
+                _, attempts = out
+                entry = probe.solves.setdefault(cat.split(":", 1)[1], {
+                    "solves": 0, "iterations": 0, "solvers": []})
+                entry["solves"] += 1
+                entry["iterations"] += sum(a[2] for a in attempts)
+                entry["solvers"] += [a[0] for a in attempts]
+            return out
+
+        setattr(owner, name, timed)
+        self._undo.append((owner, name, had, old))
+
+    def restore(self) -> None:
+        for owner, name, had, old in reversed(self._undo):
+            if had:
+                setattr(owner, name, old)
+            else:
+                delattr(owner, name)
+        self._undo.clear()
+
+
+def _option_set(args, kwargs) -> str:
+    return "nlp_solve:" + str(kwargs.get("option_set", args[2] if len(args) > 2 else "?"))
+
+
+@contextmanager
+def probing(planner: Planner):
+    """A Probe on the solve path of ``planner``: the model along the path (the path and
+    workspace check of PathDynamics, every evaluation of the model), the NLP's data, the
+    NLP solves and the convex back-off check."""
+    probe = Probe()
+    try:
+        probe.wrap(PathDynamics, "__init__", "model")
+        probe.wrap(coefficients, "evaluate", "model")
+        probe.wrap(ConvexNLP, "data", "nlp_data")
+        probe.wrap(JerkNLP, "data", "nlp_data")
+        probe.wrap(planner.solvers, "solve", _option_set)
+        probe.wrap(convex_planner, "check_profile", "backoff_check")
+        yield probe
+    finally:
+        probe.restore()
+
+
+def breakdown(planner: Planner, tasks, method: str, N: int) -> dict:
+    """Where the time of a new task goes (medians over the tasks) [s]."""
+    rows = []
+    for task in tasks:
+        forget_tasks()
+        with probing(planner) as probe:
             t0 = time.perf_counter()
-            nlp, _ = solvers._solver_cache[key]
-            solvers._ipopt(kind, nlp.nlp, key[2], nlp.derivatives)
-            build = time.perf_counter() - t0
-    out = {"total": first, "build": build, "iterations": r.iterations}
-    for name, label in _TIMERS.items():
-        m = re.search(re.escape(label) + r"\.*:\s*[\d.]+ \(sys:\s*[\d.]+ wall:\s*([\d.]+)\)",
-                      text)
-        out[name] = float(m.group(1)) if m else None
-    if out["ipopt"] is not None:
-        out["ipopt_per_iteration"] = out["ipopt"] / max(r.iterations, 1)
-        out["rest"] = first - build - out["ipopt"]
+            planner.solve(task, method, N)
+            total = time.perf_counter() - t0
+        cats = {k: v for k, v in probe.times.items() if not k.startswith("nlp_solve:")}
+        nlp = {k.split(":", 1)[1]: v for k, v in probe.times.items()
+               if k.startswith("nlp_solve:")}
+        rows.append((total, cats, nlp, probe.solves))
+    out = {"calls": len(rows), "total": _median([r[0] for r in rows])}
+    for cat in ("model", "nlp_data", "backoff_check"):
+        out[cat] = _median([r[1].get(cat, 0.0) for r in rows])
+    solves = {}
+    for option_set in dict.fromkeys(k for r in rows for k in r[2]):
+        seen = [r[3][option_set] for r in rows if option_set in r[3]]
+        t = _median([r[2].get(option_set, 0.0) for r in rows])
+        its = _median([x["iterations"] for x in seen])
+        solves[option_set] = {"time": t, "solves": _median([x["solves"] for x in seen]),
+                              "iterations": its, "per_iteration": t / its if its else None,
+                              "solvers": sorted({n for x in seen for n in x["solvers"]}),
+                              "in_calls": len(seen)}
+    out["nlp_solve"] = solves
+    out["nlp_solve_total"] = sum(v["time"] for v in solves.values())
+    out["rest"] = out["total"] - out["model"] - out["nlp_data"] - out["backoff_check"] \
+        - out["nlp_solve_total"]
     return out
 
 
-def run(problem: Problem, out_dir: Path, quick: bool = False, repeats: int = 5) -> dict:
-    from .peers import solve_s_curve, solve_toppra, toppra_available
-    from .phase_plane import solve_phase_plane
-    from .solvers import solve_convex, solve_jerk
+# --- subprocess rows ---------------------------------------------------------------------
 
-    t_start = time.perf_counter()
-    N = problem.solver.N
-    nojerk = problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
-    ref_free = solve_phase_plane(nojerk, 400 if quick else 2000, dyn=None).traversal_time
-    has_jerk = problem.limits.jerk_max is not None
-    ref_jerk = solve_jerk(problem, 400 if quick else 800).traversal_time if has_jerk else None
 
-    rows = []
+def _child_env(**extra) -> dict:
+    return {**os.environ, "OPENBLAS_NUM_THREADS": "1", **extra}
 
-    def add(name, make, ref, note=""):
-        r, cold, warm = _cold_and_warm(make, repeats)
-        rows.append({"method": name, "N": r.N, "traversal_time": r.traversal_time,
-                     "error": r.traversal_time / ref - 1 if ref else None,
-                     "violation": violation(r), "cold_time": cold, "warm_time": warm,
-                     "note": note})
-        return r
 
-    add("convex", lambda: solve_convex(nojerk, N), ref_free)
-    add("phase_plane", lambda: solve_phase_plane(nojerk, N), ref_free, f"{100 * N} Heun steps")
-    if has_jerk:
-        add("jerk", lambda: solve_jerk(problem, N), ref_jerk)
-        from .phase_plane_jerk import solve_phase_plane_jerk
+class Child:
+    """A subprocess started now; its wall time is taken when it ends (a thread waits for
+    it), so it stays right when the parent collects it later."""
 
-        add("phase_plane_jerk", lambda: solve_phase_plane_jerk(problem, N), ref_jerk,
-            "S-curves between switching points")
-    if toppra_available():
-        for scheme in ("interpolation", "collocation"):
-            add(f"toppra_{scheme}", lambda s=scheme: solve_toppra(nojerk, N, s), ref_free,
-                "seidel, constant-acceleration output")
-    sc = add("s_curve", lambda: solve_s_curve(problem), ref_jerk or ref_free,
-             "7-segment S-curve, (v, a) by bisection")
-    saving = {"vs_s_curve_convex": 1 - rows[0]["traversal_time"] / sc.traversal_time}
-    if has_jerk:
-        saving["vs_s_curve_jerk"] = 1 - ref_jerk / sc.traversal_time
+    def __init__(self, args, env=None):
+        self.args = [str(a) for a in args]
+        self.t0 = time.perf_counter()
+        self.proc = subprocess.Popen(self.args, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, env=env)
+        self._out = None
+        self._thread = threading.Thread(target=self._wait, daemon=True)
+        self._thread.start()
 
-    # accuracy and solve time against N
-    sweep = []
-    for n in (QUICK_SWEEP if quick else FULL_SWEEP):
-        r, warm = _timed(lambda n=n: solve_convex(nojerk, n), 1 if quick else 3)
-        sweep.append({"method": "convex", "N": n, "error": r.traversal_time / ref_free - 1,
-                      "violation": violation(r), "solve_time": warm})
-    if toppra_available():
-        for scheme in ("interpolation", "collocation"):
-            for n in ((200,) if quick else TOPPRA_SWEEP):
-                r, warm = _timed(lambda n=n, s=scheme: solve_toppra(nojerk, n, s),
-                                 1 if quick else 3)
-                sweep.append({"method": f"toppra_{scheme}", "N": n,
-                              "error": r.traversal_time / ref_free - 1,
-                              "violation": violation(r), "solve_time": warm})
-    conv = [x for x in sweep if x["method"] == "convex" and 100 <= x["N"] <= 1600]
-    exponent = (float(np.polyfit(np.log([x["N"] for x in conv]),
-                                 np.log([x["solve_time"] for x in conv]), 1)[0])
-                if len(conv) >= 2 else None)
+    def _wait(self):
+        try:
+            out, err = self.proc.communicate(timeout=SUBPROCESS_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate()
+        self._out = (time.perf_counter() - self.t0, self.proc.returncode, out, err)
 
-    def time_to_accuracy(method, need_limits):
-        ok = [x for x in sweep if x["method"] == method and abs(x["error"]) <= ACCURACY_GOAL
-              and (not need_limits or x["violation"] <= LIMIT_GOAL)]
-        return min((x["solve_time"] for x in ok), default=None)
+    def result(self) -> dict:
+        self._thread.join()
+        wall, code, out, err = self._out
+        return {"wall": wall, "returncode": code, "stdout": out, "stderr": err}
 
-    tta = {m: time_to_accuracy(m, m != "toppra_collocation")
-           for m in ("convex", "toppra_interpolation", "toppra_collocation")}
-    memory = _peak_rss_of_solve(problem.source, "convex", N) if problem.source else None
 
-    profiles = {"convex": profile(lambda: solve_convex(nojerk, N), "convex")}
-    if has_jerk:
-        profiles["jerk"] = profile(lambda: solve_jerk(problem, N), "jerk")
-    throughput = {w: sweep_throughput(problem, 6 if quick else 40, w) for w in (1, 2)}
-    speedup = throughput[2]["steady_rate"] / throughput[1]["steady_rate"]
+def _solve_command(config: Path, out: Path) -> list:
+    return [sys.executable, "-m", "diamond_ocp", "solve", config, "--out", out]
 
-    jerk_warm = next((r["warm_time"] for r in rows if r["method"] == "jerk"), None)
-    jerk_cold = next((r["cold_time"] for r in rows if r["method"] == "jerk"), None)
-    targets = [
-        _target("convex warm solve at N = %d" % N, rows[0]["warm_time"], 0.010, "s"),
-        _target("jerk warm solve at N = %d" % N, jerk_warm, 0.100, "s"),
-        _target("jerk cold solve at N = %d" % N, jerk_cold, 0.5, "s"),
-        _target("convex solve-time exponent, N = 100…1600", exponent, 1.2, ""),
-        _target("peak memory of a battery convex solve", memory, 300.0, "MB"),
-        _target("convex time to 1e-4 vs half toppra interpolation's",
-                tta["convex"], None if tta["toppra_interpolation"] is None
-                else 0.5 * tta["toppra_interpolation"], "s"),
-        _target("convex time to 1e-4 vs toppra collocation's", tta["convex"],
-                tta["toppra_collocation"], "s"),
-        _target("sweep throughput, convex N = 200, 2 workers", throughput[2]["steady_rate"],
-                50.0, "tasks/s", higher_is_better=True),
-        _target("sweep speed-up from 1 to 2 workers", speedup, 1.7, "×",
-                higher_is_better=True),
+
+_MEMORY_CODE = """\
+import sys
+from diamond_ocp import load_config
+from diamond_ocp.plan import Planner
+problem = load_config(sys.argv[1])
+Planner(problem).solve(problem, sys.argv[2], int(sys.argv[3]))
+print([x for x in open('/proc/self/status') if x.startswith('VmHWM')][0].strip())
+"""
+
+
+class Children:
+    """The subprocess rows: cold starts of `solve`, the first run with an empty compiled-code
+    cache, the peak memory of a jerk solve. With ``overlap`` they start at once and run
+    beside the rest; else one at a time when collected."""
+
+    def __init__(self, config: Path, tmp: Path, settings: Settings, has_jerk: bool):
+        self.config, self.tmp, self.settings, self.has_jerk = config, tmp, settings, has_jerk
+        self._started: dict = {}
+        if settings.overlap:
+            self._start_all()
+
+    def _starters(self):
+        s = self.settings
+        out = {}
+        for k in range(s.cold_runs):
+            out[f"cold_{k}"] = lambda k=k: Child(
+                _solve_command(self.config, self.tmp / f"cold_{k}"), _child_env())
+        cache = self.tmp / "empty_cache"
+        cache.mkdir(exist_ok=True)
+        out["empty_cache"] = lambda: Child(
+            _solve_command(self.config, self.tmp / "first_run"),
+            _child_env(DIAMOND_OCP_CACHE=str(cache)))
+        if self.has_jerk and Path("/proc/self/status").exists():
+            out["memory"] = lambda: Child(
+                [sys.executable, "-c", _MEMORY_CODE, self.config, "jerk", s.memory_N],
+                _child_env())
+        return out
+
+    def _start_all(self):
+        for name, start in self._starters().items():
+            self._started[name] = start()
+
+    def collect(self) -> dict:
+        results = {}
+        for name, start in self._starters().items():
+            child = self._started.get(name) or start()
+            results[name] = child.result()
+        return results
+
+
+def _tail(text: str, n: int = 3) -> str:
+    return " | ".join(text.strip().splitlines()[-n:])
+
+
+def cold_start_rows(results: dict, settings: Settings, has_jerk: bool) -> dict:
+    """The cold-start, first-run and memory figures from the subprocess results."""
+    runs = [results[f"cold_{k}"] for k in range(settings.cold_runs)]
+    ok = [r for r in runs if r["returncode"] == 0]
+    cold = {"command": "python -m diamond_ocp solve CONFIG --out TMP",
+            "walls": [r["wall"] for r in ok], "median": _median([r["wall"] for r in ok]),
+            "compiled": any("compiling" in r["stderr"] for r in runs),
+            "error": None if len(ok) == len(runs) else _tail(runs[0]["stderr"])}
+    first = results["empty_cache"]
+    compiling = [x for x in first["stderr"].splitlines() if "compiling" in x]
+    empty = {"command": "DIAMOND_OCP_CACHE=<new empty dir> python -m diamond_ocp solve "
+             "CONFIG --out TMP",
+             "wall": first["wall"] if first["returncode"] == 0 else None,
+             "printed_compiling": bool(compiling), "compiling_lines": compiling,
+             "error": None if first["returncode"] == 0 else _tail(first["stderr"])}
+    memory = {"method": "jerk", "N": settings.memory_N, "vmhwm_mb": None, "error": None}
+    if "memory" in results:
+        r = results["memory"]
+        line = next((x for x in r["stdout"].splitlines() if "VmHWM" in x), None)
+        if r["returncode"] == 0 and line is not None:
+            memory["vmhwm_mb"] = int(line.split()[-2]) / 1024.0  # "VmHWM:  66000 kB"
+        else:
+            memory["error"] = _tail(r["stderr"])
+    else:
+        memory["error"] = ("no limits.jerk_max in the config" if not has_jerk
+                           else "no /proc/self/status on this system (VmHWM is Linux's)")
+    return {"cold_start": cold, "first_run": empty, "memory": memory}
+
+
+# --- sweeps ------------------------------------------------------------------------------
+
+
+@contextmanager
+def _environment(**values):
+    """os.environ with some values set (what spawned worker processes inherit)."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _crashed(task, why):
+    return sweep_task.blank_row(*task[1:], status=sweep_task.CRASHED, message=why)
+
+
+def sweep_throughput(problem: Problem, method: str, n_tasks: int, N: int,
+                     workers: int = SWEEP_WORKERS, budget: float = float("inf")) -> dict:
+    """Tasks per second of a sweep of ``method`` tasks (place x over ±SWEEP_SPAN) through
+    the sweep's local process executor with ``workers`` processes; the sweep stops (its
+    queued tasks cancelled) once ``budget`` seconds have passed.
+
+    total_rate counts everything from the call on (spawning the workers, their imports,
+    each worker's first build); steady_rate the tasks finished after the first ``workers``
+    ones, over the time since those had finished."""
+    base = problem.to_dict()
+    x0 = problem.path.place[0]
+    xs = np.linspace(x0 - SWEEP_SPAN, x0 + SWEEP_SPAN, n_tasks)
+    tasks = [(base, i, {"path.place[0]": float(f"{x:.12g}")}, method, N)
+             for i, x in enumerate(xs)]
+    stamps, solved = [], 0
+    with _environment(OPENBLAS_NUM_THREADS="1"):
+        t0 = time.perf_counter()
+        rows = executors.run_processes(sweep_task.run_task, tasks, workers, _crashed)
+        try:
+            for row in rows:
+                stamps.append(time.perf_counter() - t0)
+                solved += row["status"] in ("optimal", "acceptable")
+                if stamps[-1] > budget and len(stamps) > 2 * workers:
+                    break
+        finally:
+            rows.close()
+    done = len(stamps)
+    steady = None
+    if done > workers and stamps[-1] > stamps[workers - 1]:
+        steady = (done - workers) / (stamps[-1] - stamps[workers - 1])
+    return {"method": method, "N": N, "workers": workers, "tasks": done, "planned": n_tasks,
+            "solved": solved, "wall_time": stamps[-1], "startup": stamps[workers - 1],
+            "total_rate": done / stamps[-1], "steady_rate": steady,
+            "budget": budget, "stopped_by_budget": done < n_tasks}
+
+
+# --- targets -----------------------------------------------------------------------------
+
+
+def target(key: str, name: str, value, limit, unit: str = "", rule: str = "<=",
+           kind: str = "target", reason: str | None = None, note: str = "") -> dict:
+    """One target row: met = RULES[rule](value, limit), ratio = value / limit; without a
+    value or a limit, met and ratio are None and ``reason`` says why."""
+    row = {"key": key, "target": name, "value": value, "limit": limit, "unit": unit,
+           "rule": rule, "kind": kind, "note": note, "met": None, "ratio": None,
+           "reason": None}
+    if value is None or limit is None:
+        row["reason"] = reason or "not measured"
+        return row
+    row["met"] = bool(RULES[rule](value, limit))
+    if rule != "==" and limit:
+        row["ratio"] = value / limit
+    return row
+
+
+def _value(section: dict | None, key: str):
+    return None if section is None else section.get(key)
+
+
+def targets(rep: dict) -> list[dict]:
+    """Every target of issue 16 against what was measured."""
+    N = rep["N"]
+    rows = {r["key"]: r for r in rep["new_task"]}
+    conv, conv_rep = rows.get("convex_new/fast"), rows.get("convex_repeat/fast")
+    jerk, top = rows.get("jerk_new/fast"), rows.get("toppra_new")
+    no_toppra = rep["toppra"] or "toppra not measured"
+    no_jerk = None if rep["reference"]["jerk"] else "no limits.jerk_max in the config"
+    c, j, t = _value(conv, "median"), _value(jerk, "median"), _value(top, "median")
+    out = [
+        target("convex_vs_toppra", f"convex new task at N = {N} no slower than toppra "
+               "(interpolation, same N, same tasks)", c, t, "s", reason=no_toppra),
+        target("convex_new", f"convex new task at N = {N}", c, 0.010, "s"),
+        target("convex_repeat", f"convex repeated task at N = {N}", _value(conv_rep, "median"),
+               0.005, "s"),
+        target("jerk_vs_toppra", f"jerk new task at N = {N} within 5× toppra's",
+               j, None if t is None else 5 * t, "s", reason=no_jerk or no_toppra),
+        target("jerk_new_stretch", f"jerk new task at N = {N}", j, 0.020, "s",
+               kind="stretch", reason=no_jerk),
     ]
+    tta = rep["time_to_accuracy"]
+    cv, tc = tta["convex"], tta["toppra_collocation"]
+    note = ""
+    if tc.get("time") is not None:
+        note = (f"toppra collocation at N = {tc['N']} breaks its limits by "
+                f"{100 * tc['violation']:.2f} %" + (" (marked: > 0.5 %)"
+                                                    if tc["violation"] > LIMIT_TOL else ""))
+    out.append(target(
+        "time_to_accuracy", f"convex time to {ACCURACY_GOAL:g} (limits within "
+        f"{100 * LIMIT_TOL:g} %) no slower than toppra collocation's time to "
+        f"{ACCURACY_GOAL:g}", cv.get("time"), tc.get("time"), "s",
+        reason=cv.get("reason") or tc.get("reason"), note=note))
+    sw = rep["sweeps"]
+    for method, goal in (("convex", 100.0), ("jerk", 20.0)):
+        s = sw.get(method) or {}
+        out.append(target(f"sweep_{method}", f"sweep throughput, {method} N = {N}, "
+                          f"{SWEEP_WORKERS} workers, start-up excluded",
+                          s.get("steady_rate"), goal, "tasks/s", ">=",
+                          reason=s.get("reason") or "too few tasks for a steady rate",
+                          note=("start-up included: "
+                                f"{s['total_rate']:.1f} tasks/s" if s.get("total_rate")
+                                else "")))
+    cold, first = rep["cold_start"], rep["first_run"]
+    out.append(target("cold_start", "cold start: `solve` in a fresh process (median)",
+                      cold["median"], 2.0, "s", reason=cold["error"],
+                      note="it compiled (the cache was not warm)" if cold["compiled"] else ""))
+    first_ok = None if first["wall"] is None else bool(
+        first["printed_compiling"] or first["wall"] <= 2.0)
+    out.append(target("first_run_says_compiling", "first run after install (empty compiled "
+                      "cache) prints the 'compiling' line when it takes over 2 s", first_ok,
+                      True, "", "==", reason=first["error"],
+                      note=("" if first["wall"] is None else
+                            f"{first['wall']:.2f} s, 'compiling' "
+                            f"{'printed' if first['printed_compiling'] else 'not printed'}")))
+    sc = rep["scaling"]
+    lo, hi = sc["N"][0], sc["N"][-1]
+    for method in ("convex", "jerk"):
+        out.append(target(f"exponent_{method}", f"{method} solve-time exponent on the fixed "
+                          f"grid, N = {lo}…{hi}", sc["exponent"].get(method), 1.1, "",
+                          reason=(method == "jerk" and no_jerk) or "fewer than 2 N"))
+    mem = rep["memory"]
+    out.append(target("memory_jerk", f"peak memory of a jerk solve at N = {mem['N']} "
+                      "(fresh process)", mem["vmhwm_mb"], 300.0, "MB", "<",
+                      reason=mem["error"]))
+    out.append(target("convex_new_moonshot", f"convex new task at N = {N}", c, 0.002, "s",
+                      kind="moonshot"))
+    return out
+
+
+# --- the sections ------------------------------------------------------------------------
+
+
+class Bench:
+    """The in-process sections of one benchmark run."""
+
+    def __init__(self, problem: Problem, settings: Settings, N: int):
+        self.s, self.N = settings, N
+        self.problem = problem
+        self.has_jerk = problem.limits.jerk_max is not None
+        self.nojerk = problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
+        self.planners = {name: Planner(problem, nlp_solver=name) for name in ("fast", "ipopt")}
+        self.toppra = peers.toppra_available()
+        self.tasks = {"convex": new_tasks(self.nojerk, max(settings.calls, 1)),
+                      "jerk": new_tasks(problem, max(settings.calls, 1)) if self.has_jerk
+                      else []}
+        self.ref_free = self.ref_jerk = None
+        self.ref_info: dict = {}
+
+    def solve(self, solver: str, task: Problem, method: str, N: int | None = None) -> Result:
+        return self.planners[solver].solve(task, method, N or self.N)
+
+    def warm_up(self, solver: str, base: Problem, method: str, N: int | None = None):
+        """Solve ``base`` and Settings.warmup tasks none of the timed ones is."""
+        for q in [base] + new_tasks(base, self.s.warmup, WARMUP_START):
+            self.solve(solver, q, method, N)
+
+    def references(self):
+        """The converged optimum without the jerk limit (phase plane, large N) and with it
+        (the jerk method on the fixed grid of the largest N of the scaling series)."""
+        r = solve_phase_plane(self.nojerk, self.s.reference_N)
+        self.ref_free = r.traversal_time
+        self.ref_info["no_jerk"] = {"T": r.traversal_time, "method": "phase_plane",
+                                    "N": self.s.reference_N,
+                                    "steps": r.info.get("steps"), "violation": r.worst_excess()}
+        if self.has_jerk:
+            n = max(self.s.scaling_N)
+            r = self.solve("fast", self.problem.replace(solver={"tol": None}), "jerk", n)
+            self.ref_jerk = r.traversal_time
+            self.ref_info["jerk"] = {"T": r.traversal_time, "method": "jerk", "N": n,
+                                     "tol": None, "violation": r.worst_excess()}
+        else:
+            self.ref_info["jerk"] = None
+
+    def new_task_rows(self) -> list[dict]:
+        """The headline rows: convex new and repeated task, jerk new task, with both NLP
+        solvers, and toppra (interpolation) on the same convex tasks."""
+        rows = []
+        for solver in ("fast", "ipopt"):
+            _say(f"new tasks, {solver}")
+            self.warm_up(solver, self.nojerk, "convex")
+            t, r = time_calls(lambda q: self.solve(solver, q, "convex"), self.tasks["convex"])
+            rows.append(_series(t, r, key=f"convex_new/{solver}", label="convex, new task",
+                                method="convex", nlp_solver=solver, N=self.N))
+            q0 = self.tasks["convex"][0]
+            self.solve(solver, q0, "convex")
+            t, r = time_calls(lambda q: self.solve(solver, q, "convex"),
+                              [q0] * self.s.calls, fresh=False)
+            rows.append(_series(t, r, key=f"convex_repeat/{solver}",
+                                label="convex, repeated task", method="convex",
+                                nlp_solver=solver, N=self.N))
+            if self.has_jerk:
+                self.warm_up(solver, self.problem, "jerk")
+                t, r = time_calls(lambda q: self.solve(solver, q, "jerk"), self.tasks["jerk"])
+                rows.append(_series(t, r, key=f"jerk_new/{solver}", label="jerk, new task",
+                                    method="jerk", nlp_solver=solver, N=self.N))
+        if self.problem.solver.tol is not None:
+            rows += self.fixed_grid_rows()
+        if self.toppra:
+            _say("new tasks, toppra")
+            peers.solve_toppra(self.nojerk, self.N)  # imports toppra
+            t, r = time_calls(lambda q: peers.solve_toppra(q, self.N, "interpolation"),
+                              self.tasks["convex"])
+            rows.append(_series(t, r, key="toppra_new", label="toppra interpolation, new task",
+                                method="toppra_interpolation", nlp_solver="", N=self.N))
+        by_key = {r["key"]: r for r in rows}
+        for r in rows:
+            if r.get("nlp_solver") == "ipopt":
+                fast = by_key[r["key"].replace("/ipopt", "/fast")]
+                diff = [abs(a / b - 1) for a, b in zip(fast["T"], r["T"])]
+                fast["T_rel_diff_vs_ipopt"] = r["T_rel_diff_vs_ipopt"] = max(diff)
+                fast["speedup_vs_ipopt"] = r["median"] / fast["median"]
+        return rows
+
+    def fixed_grid_rows(self) -> list[dict]:
+        """The new-task rows on the N-interval grid alone (solver.tol = null: no
+        refinement), both NLP solvers: what the refinement costs on top, and the solvers
+        compared on one and the same NLP."""
+        rows = []
+        for solver in ("fast", "ipopt"):
+            for method in ("convex", "jerk"):
+                if method == "jerk" and not self.has_jerk:
+                    continue
+                _say(f"new tasks, {method} on the fixed grid, {solver}")
+                base = fixed_grid(self.nojerk if method == "convex" else self.problem)
+                tasks = [fixed_grid(q) for q in self.tasks[method]]
+                self.solve(solver, base, method)
+                t, r = time_calls(lambda q: self.solve(solver, q, method), tasks)
+                rows.append(_series(t, r, key=f"{method}_new_fixed_grid/{solver}",
+                                    label=f"{method}, new task, fixed grid", method=method,
+                                    nlp_solver=solver, N=self.N))
+        return rows
+
+    def _cold(self, make) -> tuple[Result, float]:
+        reset()
+        forget_tasks()
+        t0 = time.perf_counter()
+        r = make()
+        return r, time.perf_counter() - t0
+
+    def method_table(self, new_rows: list[dict]) -> list[dict]:
+        """Each method at N on the config's task: T, error, violation, cold and warm time
+        (warm: new tasks in a warm process; the headline series where there is one)."""
+        N, nj, pj = self.N, self.nojerk, self.problem
+        headline = {r["key"]: r for r in new_rows}
+        specs = [("convex", nj, "no_jerk", "", "convex_new/fast",
+                  lambda q: Planner(nj).solve(q, "convex", N)),
+                 ("phase_plane", nj, "no_jerk", f"{100 * N} Heun steps", None,
+                  lambda q: Planner(nj).solve(q, "phase_plane", N))]
+        if self.has_jerk:
+            specs += [("jerk", pj, "jerk", "", "jerk_new/fast",
+                       lambda q: Planner(pj).solve(q, "jerk", N)),
+                      ("phase_plane_jerk", pj, "jerk", "S-curves between switching points",
+                       None, lambda q: Planner(pj).solve(q, "phase_plane", N))]
+        if self.toppra:
+            for scheme in ("interpolation", "collocation"):
+                specs.append((f"toppra_{scheme}", nj, "no_jerk",
+                              "seidel, constant-acceleration output",
+                              "toppra_new" if scheme == "interpolation" else None,
+                              lambda q, sc=scheme: peers.solve_toppra(q, N, sc)))
+        specs.append(("s_curve", pj, "jerk" if self.has_jerk else "no_jerk",
+                      "7-segment S-curve, (v, a) by bisection", None, peers.solve_s_curve))
+        rows = []
+        for name, base, ref_kind, note, key, make in specs:
+            _say(f"method table, {name}")
+            r, cold = self._cold(lambda: make(base))
+            if key in headline:
+                warm, calls = headline[key]["median"], headline[key]["calls"]
+            else:  # the cold call has built what the warm ones reuse
+                t, _ = time_calls(make, new_tasks(base, self.s.table_calls))
+                warm, calls = _median(t), len(t)
+            ref = self.ref_free if ref_kind == "no_jerk" else self.ref_jerk
+            rows.append({"method": name, "N": r.N, "traversal_time": r.traversal_time,
+                         "reference": ref_kind, "error": _error(r, ref),
+                         "violation": r.worst_excess(), "cold_time": cold, "warm_time": warm,
+                         "warm_calls": calls, "nlp_solver": r.nlp_solver, "note": note})
+        return rows
+
+    def _n_series(self, base: Problem, method: str, warmup: bool) -> list[dict]:
+        """New-task solve time (fast solver) at each N of the scaling series, and the
+        accuracy of the config's task there; warmup: solve Settings.warmup other tasks
+        first (the refined grid sizes)."""
+        ref = self.ref_free if method == "convex" else self.ref_jerk
+        out = []
+        for n in self.s.scaling_N:
+            _say(f"N series, {method} N = {n}" + ("" if warmup else ", fixed grid"))
+            if warmup:
+                self.warm_up("fast", base, method, n)
+            r0 = self.solve("fast", base, method, n)
+            tasks = new_tasks(base, self.s.calls_at(n))
+            t, r = time_calls(lambda q: self.solve("fast", q, method, n), tasks)
+            out.append({"N": n, "time": _median(t), "calls": len(t), "max": max(t),
+                        "fallbacks": sum(x.nlp_solver not in ("", "fast") for x in r),
+                        "iterations": _median([x.iterations for x in r]),
+                        "final_N": r0.N, "T": r0.traversal_time, "error": _error(r0, ref),
+                        "violation": r0.worst_excess()})
+        return out
+
+    def scaling(self) -> dict:
+        """Both methods on the fixed grid (solver.tol = null) against N: the cost of one
+        transcription of N intervals and its least-squares exponent in N; and the convex
+        method as configured (its refinement included) against its starting N."""
+        out = {"N": list(self.s.scaling_N), "fixed_grid": {}, "configured": {},
+               "exponent": {}, "tol": self.problem.solver.tol}
+        for method in ("convex", "jerk"):
+            if method == "jerk" and not self.has_jerk:
+                continue
+            base = fixed_grid(self.nojerk if method == "convex" else self.problem)
+            pts = out["fixed_grid"][method] = self._n_series(base, method, warmup=False)
+            if len(pts) >= 2:
+                out["exponent"][method] = float(np.polyfit(
+                    np.log([p["N"] for p in pts]), np.log([p["time"] for p in pts]), 1)[0])
+        if self.problem.solver.tol is None:
+            out["configured"]["convex"] = out["fixed_grid"]["convex"]
+        else:
+            out["configured"]["convex"] = self._n_series(self.nojerk, "convex", warmup=True)
+        return out
+
+    def toppra_accuracy(self) -> list[dict]:
+        """toppra's accuracy and new-task time against N, both schemes."""
+        rows = []
+        if not self.toppra:
+            return rows
+        for scheme in ("interpolation", "collocation"):
+            for n in self.s.toppra_N:
+                _say(f"accuracy, toppra {scheme} N = {n}")
+                r0 = peers.solve_toppra(self.nojerk, n, scheme)
+                tasks = new_tasks(self.nojerk, self.s.calls_at(n))
+                t, _ = time_calls(lambda q: peers.solve_toppra(q, n, scheme), tasks)
+                rows.append({"method": f"toppra_{scheme}", "N": n, "time": _median(t),
+                             "calls": len(t), "T": r0.traversal_time, "final_N": r0.N,
+                             "error": _error(r0, self.ref_free),
+                             "violation": r0.worst_excess(),
+                             "peak_torque_ratio": r0.peak_torque_ratio})
+        return rows
+
+    def breakdowns(self) -> dict:
+        out = {}
+        for method in ("convex", "jerk"):
+            if method == "jerk" and not self.has_jerk:
+                continue
+            out[method] = {}
+            for solver in ("fast", "ipopt"):
+                _say(f"breakdown, {method} {solver}")
+                tasks = self.tasks[method][:self.s.breakdown_calls]
+                out[method][solver] = breakdown(self.planners[solver], tasks, method, self.N)
+        return out
+
+
+def time_to_accuracy(accuracy: list[dict]) -> dict:
+    """Per method, the fastest point of its N series within ACCURACY_GOAL of the optimum;
+    the convex method's must also keep its limits within LIMIT_TOL, toppra collocation's
+    need not (it breaks the torque limit between nodes: its violation is reported)."""
+    out = {}
+    for method, keep in (("convex", True), ("toppra_interpolation", True),
+                         ("toppra_collocation", False)):
+        # the convex method: as configured or on the fixed grid, whichever is faster
+        pts = [p for p in accuracy if p["method"] == method
+               or method == "convex" and p["method"] == "convex_fixed_grid"]
+        if not pts:
+            out[method] = {"time": None, "reason": "toppra not installed"
+                           if method.startswith("toppra") else "not measured"}
+            continue
+        ok = [p for p in pts if abs(p["error"]) <= ACCURACY_GOAL
+              and (not keep or p["violation"] <= LIMIT_TOL)]
+        if not ok:
+            out[method] = {"time": None, "reason": f"no N up to {max(p['N'] for p in pts)} "
+                           f"within {ACCURACY_GOAL:g}" + (" keeping the limits" if keep
+                                                         else "")}
+            continue
+        best = min(ok, key=lambda p: p["time"])
+        out[method] = {"time": best["time"], "N": best["N"], "variant": best["method"],
+                       "final_N": best["final_N"], "error": best["error"],
+                       "violation": best["violation"], "keeps_limits": keep,
+                       "reason": None}
+    return out
+
+
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "cpu": cpu, "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+
+
+class _Clock:
+    """Wall time per section of the run: ``with clock(name): ...``."""
+
+    def __init__(self):
+        self.times: dict = {}
+
+    @contextmanager
+    def __call__(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.times[name] = time.perf_counter() - t0
+
+
+def run(problem: Problem, out_dir: Path, quick: bool = False, N: int = BENCH_N) -> dict:
+    """Run the benchmark, write bench.json, bench.md and bench_accuracy.png to out_dir and
+    return the report."""
+    settings = QUICK if quick else FULL
+    t_start = time.perf_counter()
+    host = machine()
+    if settings.tol is not None:
+        problem = problem.replace(solver={"tol": settings.tol})
+    out_dir = Path(out_dir)
+    has_jerk = problem.limits.jerk_max is not None
+    with tempfile.TemporaryDirectory(prefix="diamond_bench_") as tmp:
+        tmp = Path(tmp)
+        config = tmp / "config.yaml"
+        config.write_text(yaml.safe_dump(problem.to_dict(), sort_keys=False))
+        children = Children(config, tmp, settings, has_jerk)
+        bench = Bench(problem, settings, N)
+        clock = _Clock()
+        with clock("references"):
+            bench.references()
+        with clock("new_task"):
+            new_rows = bench.new_task_rows()
+        with clock("methods"):
+            methods = bench.method_table(new_rows)
+        with clock("scaling"):
+            scaling = bench.scaling()
+        with clock("toppra_accuracy"):
+            accuracy = [{"method": "convex", **p} for p in scaling["configured"]["convex"]]
+            if problem.solver.tol is not None:
+                accuracy += [{"method": "convex_fixed_grid", **p}
+                             for p in scaling["fixed_grid"]["convex"]]
+            accuracy += bench.toppra_accuracy()
+        with clock("breakdown"):
+            breakdowns = bench.breakdowns()
+        sweeps = {}
+        for method, n_tasks in zip(("convex", "jerk"), settings.sweep_tasks):
+            if method == "jerk" and not has_jerk:
+                sweeps[method] = {"reason": "no limits.jerk_max in the config"}
+                continue
+            _say(f"sweep, {method}")
+            base = bench.nojerk if method == "convex" else problem
+            with clock(f"sweep_{method}"):
+                sweeps[method] = sweep_throughput(base, method, n_tasks, N,
+                                              budget=settings.sweep_budget)
+        _say("subprocess rows")
+        with clock("subprocesses"):
+            sub = cold_start_rows(children.collect(), settings, has_jerk)
+    sc_row = next(r for r in methods if r["method"] == "s_curve")
+    conv_row = next(r for r in methods if r["method"] == "convex")
+    saving = {"vs_s_curve_convex": 1 - conv_row["traversal_time"] / sc_row["traversal_time"]}
+    if bench.ref_jerk is not None:
+        saving["vs_s_curve_jerk"] = 1 - bench.ref_jerk / sc_row["traversal_time"]
     report = {
-        "machine": {"platform": platform.platform(), "processor": platform.machine(),
-                    "cpus": _cpus(), "python": platform.python_version()},
-        "config": problem.source, "N": N, "reference_time_no_jerk": ref_free,
-        "reference_time_jerk": ref_jerk, "methods": rows, "sweep": sweep,
-        "solve_time_exponent": exponent, "time_to_accuracy": tta, "saving": saving,
-        "peak_memory_mb": memory, "profile": profiles, "sweep_throughput": {str(w): t for w, t in
-                                                      throughput.items()},
-        "targets": targets,
-        "bench_time": time.perf_counter() - t_start,
+        "machine": host, "config": problem.source, "N": N, "quick": quick,
+        "solver": {"tol": problem.solver.tol, "nlp_solver": problem.solver.nlp_solver},
+        "toppra": None if bench.toppra else "toppra not installed (the dev extra has it)",
+        "reference": bench.ref_info, "new_task": new_rows, "methods": methods,
+        "saving": saving, "accuracy": accuracy,
+        "time_to_accuracy": time_to_accuracy(accuracy), "scaling": scaling,
+        "breakdown": breakdowns, "sweeps": sweeps, **sub, "section_times": clock.times,
     }
+    report["targets"] = targets(report)
+    report["bench_time"] = time.perf_counter() - t_start
+    if hasattr(os, "getloadavg"):
+        host["load_average_end"] = list(os.getloadavg())
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "bench.json").write_text(json.dumps(report, indent=2))
     (out_dir / "bench.md").write_text(markdown(report))
-    _plot(report, out_dir / "bench_accuracy.png")
+    plot_accuracy(report, out_dir / "bench_accuracy.png")
     return report
 
 
-def _cpus():
-    import os
-
-    return os.cpu_count()
+# --- output ------------------------------------------------------------------------------
 
 
-def sweep_throughput(problem: Problem, n_tasks: int, workers: int) -> dict:
-    """Tasks per second of a sweep of convex battery-size tasks at N = 200 (place x varied
-    over ±5 cm) through the sweep's local process executor with ``workers`` processes.
-
-    steady_rate leaves out the start-up (spawning the workers, importing, building each
-    worker's solver): it counts the tasks finished after each worker's first one, over the
-    time since the first ``workers`` had finished; total_rate includes everything."""
-    from .executors import run_processes
-    from .sweep import Sweep
-
-    x0 = problem.path.place[0]
-    values = tuple(float(f"{x0 + 0.05 * (2 * i / (n_tasks - 1) - 1):.12g}")
-                   for i in range(n_tasks))
-    sweep = Sweep(keys=("path.place[0]",), values=(values,), method="convex", N=200)
-    base = problem.replace(limits={"jerk_max": None}, solver={"method": "convex"}).to_dict()
-    t0 = time.perf_counter()
-    stamps, ok = [], 0
-    for row in run_processes(base, list(sweep.tasks()), "convex", 200, workers):
-        stamps.append(time.perf_counter() - t0)
-        ok += row["status"] in ("optimal", "acceptable")
-    total = stamps[-1]
-    steady = ((len(stamps) - workers) / (stamps[-1] - stamps[workers - 1])
-              if len(stamps) > workers and stamps[-1] > stamps[workers - 1] else None)
-    return {"workers": workers, "tasks": n_tasks, "solved": ok, "wall_time": total,
-            "total_rate": n_tasks / total, "steady_rate": steady}
+def _f(x, spec: str, scale: float = 1.0) -> str:
+    return "—" if x is None else format(scale * x, spec)
 
 
-def _target(name, value, limit, unit, higher_is_better=False):
-    if value is None or limit is None:
-        return {"target": name, "value": value, "limit": limit, "met": None, "unit": unit}
-    met = value >= limit if higher_is_better else value <= limit
-    return {"target": name, "value": value, "limit": limit, "met": bool(met),
-            "unit": unit, "by": limit / value if higher_is_better else value / limit,
-            "higher_is_better": higher_is_better}
+def _ms(x) -> str:
+    return _f(x, ".2f", 1e3)
 
 
-def _fmt(x, spec):
-    return "—" if x is None else format(x, spec)
+def _result(t: dict) -> str:
+    """'met' / 'missed' with value/limit, or why there is none."""
+    if t["met"] is None:
+        return f"n/a ({t['reason']})"
+    word = "met" if t["met"] else "**missed**"
+    return f"{word} ({t['ratio']:.2f}× the limit)" if t["ratio"] is not None else word
+
+
+def _quantity(x, unit: str) -> str:
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if x is None:
+        return "—"
+    if unit == "s":
+        return f"{1e3 * x:.2f} ms"
+    return f"{x:.3g} {unit}".strip()
 
 
 def markdown(rep: dict) -> str:
-    lines = [f"Machine: {rep['machine']['platform']}, {rep['machine']['cpus']} CPUs, "
-             f"Python {rep['machine']['python']}", "",
-             f"Reference T without jerk limit: {rep['reference_time_no_jerk']:.6f} s"
-             + (f"; with jerk limit: {rep['reference_time_jerk']:.6f} s"
-                if rep["reference_time_jerk"] else ""), "",
-             "| method | N | T [s] | error | violation @1 kHz | cold [s] | warm [s] | note |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in rep["methods"]:
-        lines.append(
-            f"| {r['method']} | {_fmt(r['N'], 'd')} | {_fmt(r['traversal_time'], '.6f')} | "
-            f"{_fmt(None if r['error'] is None else 100 * r['error'], '+.4f')} % | "
-            f"{_fmt(None if r['violation'] is None else 100 * r['violation'], '.3f')} % | "
-            f"{_fmt(r['cold_time'], '.4f')} | {_fmt(r['warm_time'], '.4f')} | {r['note']} |")
-    lines += ["", "Savings against the S-curve: " + ", ".join(
-        f"{k} {100 * v:.1f} %" for k, v in rep["saving"].items()), "",
-        "| sweep | N | error | violation | solve [s] |", "|---|---|---|---|---|"]
-    for x in rep["sweep"]:
-        lines.append(f"| {x['method']} | {x['N']} | {100 * x['error']:+.5f} % | "
-                     f"{100 * x['violation']:.3f} % | {x['solve_time']:.4f} |")
-    if rep.get("profile"):
-        lines += ["", "Where a cold solve's time goes [s] (Ipopt's timing statistics; the jerk "
-                  "solve's Ipopt figures are its jerk NLP's, its convex start is in 'rest'):",
-                  "", "| solve | total | build Ipopt solver | Ipopt | of it: linear systems | "
-                  "of it: function evaluations | iterations | Ipopt per iteration | rest |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        for kind, pr in rep["profile"].items():
-            lines.append(
-                f"| {kind} | {pr['total']:.4f} | {pr['build']:.4f} | {_fmt(pr['ipopt'], '.4f')} "
-                f"| {_fmt(pr['linear_systems'], '.4f')} | "
-                f"{_fmt(pr['function_evaluations'], '.4f')} | {pr['iterations']} | "
-                f"{_fmt(pr.get('ipopt_per_iteration'), '.5f')} | {_fmt(pr.get('rest'), '.4f')} |")
-    lines += ["", "| sweep throughput | tasks | wall [s] | tasks/s (all) | tasks/s (steady) |",
-              "|---|---|---|---|---|"]
-    for w, t in rep.get("sweep_throughput", {}).items():
-        lines.append(f"| {w} worker{'s' if w != '1' else ''} | {t['tasks']} | "
-                     f"{t['wall_time']:.2f} | {t['total_rate']:.1f} | "
-                     f"{_fmt(t['steady_rate'], '.1f')} |")
-    lines += ["", f"Convex solve-time exponent (N = 100…1600): "
-              f"{_fmt(rep['solve_time_exponent'], '.2f')}", "",
-              "| target | measured | limit | met |", "|---|---|---|---|"]
-    # "no (k×)": the measured value is k times the limit (k times short of it where more
-    # is better)
+    m = rep["machine"]
+    ref = rep["reference"]
+    load = m.get("load_average")
+    lines = [f"# Benchmark{' (quick: indicative figures only)' if rep['quick'] else ''}", "",
+             f"Machine: {m['platform']}, {m['cpu']}, {m['cpus']} CPUs, Python {m['python']}"
+             + (f"; load average {load[0]:.2f} at the start, "
+                f"{m['load_average_end'][0]:.2f} at the end" if load else ""),
+             "", f"Config: {rep['config']}, N = {rep['N']} (the starting grid; solver.tol = "
+             f"{rep['solver']['tol']}); reference T without jerk limit "
+             f"{ref['no_jerk']['T']:.6f} s (phase plane, N = {ref['no_jerk']['N']})"
+             + (f", with it {ref['jerk']['T']:.6f} s (jerk method, fixed grid of N = "
+                f"{ref['jerk']['N']})"
+                if ref["jerk"] else ""), "",
+             "## Targets", "", "| target | measured | limit | result | note |",
+             "|---|---|---|---|---|"]
     for t in rep["targets"]:
-        met = {True: "yes", False: f"no ({_fmt(t.get('by'), '.1f')}×)", None: "n/a"}[t["met"]]
-        bound = "≥ " if t.get("higher_is_better") else "≤ "
-        lines.append(f"| {t['target']} | {_fmt(t['value'], '.4g')} {t['unit']} | "
-                     f"{bound}{_fmt(t['limit'], '.4g')} {t['unit']} | {met} |")
-    lines += ["", f"Benchmark wall time: {rep['bench_time']:.1f} s"]
+        kind = "" if t["kind"] == "target" else f"({t['kind']}) "
+        limit = ("" if t["rule"] == "==" else t["rule"].replace("<=", "≤").replace(">=", "≥")
+                 + " ") + _quantity(t["limit"], t["unit"])
+        lines.append(f"| {kind}{t['target']} | {_quantity(t['value'], t['unit'])} | {limit} | "
+                     f"{_result(t)} | {t['note']} |")
+    lines += ["", "## New tasks in a warm process", "",
+              f"Medians of new tasks (place x within ±{100 * PLACE_SPAN:g} cm, per-task caches "
+              "emptied before each call) and of a repeated task; ΔT: largest relative "
+              "difference of T between the fast solver and Ipopt on the same tasks.", "",
+              "| row | NLP solver | calls | median [ms] | min | max | iterations | final N "
+              "| ΔT fast/ipopt | Ipopt / fast |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rep["new_task"]:
+        solver = r["nlp_solver"] or "—"
+        if r.get("solved_by") and r["solved_by"] != [r["nlp_solver"]]:
+            solver += f" (solved by {', '.join(r['solved_by'])})"
+        lines.append(f"| {r['label']} | {solver} | {r['calls']} | {_ms(r['median'])} | "
+                     f"{_ms(r['min'])} | {_ms(r['max'])} | {_f(r['iterations'], '.0f')} | "
+                     f"{_f(r['final_N'], '.0f')} | {_f(r.get('T_rel_diff_vs_ipopt'), '.1e')} | "
+                     f"{_f(r.get('speedup_vs_ipopt'), '.1f')} |")
+    lines += ["", "## Methods", "",
+              f"The config's task at N = {rep['N']}; error against the reference of its kind; "
+              "violation: largest excess of the verified trajectory over the limits the "
+              f"method enforces (**bold**: above {100 * LIMIT_TOL:g} %); cold: first call "
+              "after plan.reset(); warm: median of new tasks.", "",
+              "| method | N | T [s] | error | violation | cold [ms] | warm [ms] | note |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in rep["methods"]:
+        v = _f(r["violation"], ".3f", 100) + " %"
+        if r["violation"] > LIMIT_TOL:
+            v = f"**{v}**"
+        ref_note = " vs jerk optimum" if r["reference"] == "jerk" else ""
+        lines.append(f"| {r['method']} | {r['N']} | {r['traversal_time']:.6f} | "
+                     f"{_f(r['error'], '+.4f', 100)} %{ref_note} | {v} | {_ms(r['cold_time'])} | "
+                     f"{_ms(r['warm_time'])} | {r['note']} |")
+    lines += ["", "Savings against the S-curve: " + ", ".join(
+        f"{k.replace('vs_s_curve_', '')} optimum {100 * v:.1f} %"
+        for k, v in rep["saving"].items()), ""]
+    lines += ["## Accuracy against solve time", "",
+              "Error of T on the config's task against the reference without jerk limit; "
+              "time: median of new tasks at that N; convex: as configured, convex_fixed_grid: "
+              "solver.tol = null.", "",
+              "| method | N | final N | T [s] | error | violation | time [ms] |",
+              "|---|---|---|---|---|---|---|"]
+    for p in rep["accuracy"]:
+        v = _f(p["violation"], ".3f", 100) + " %"
+        if p["violation"] > LIMIT_TOL:
+            v = f"**{v}**"
+        lines.append(f"| {p['method']} | {p['N']} | {p['final_N']} | {p['T']:.6f} | "
+                     f"{_f(p['error'], '+.5f', 100)} % | {v} | {_ms(p['time'])} |")
+    lines += ["", f"Time to {ACCURACY_GOAL:g}:"]
+    for method, t in rep["time_to_accuracy"].items():
+        if t["time"] is None:
+            lines.append(f"- {method}: — ({t['reason']})")
+        else:
+            mark = " (**breaks its limits by more than 0.5 %**)" \
+                if t["violation"] > LIMIT_TOL else ""
+            variant = f", {t['variant']}, final N = {t['final_N']}" \
+                if method == "convex" else ""
+            lines.append(f"- {method}: {_ms(t['time'])} ms at N = {t['N']}{variant} (error "
+                         f"{100 * t['error']:+.5f} %, violation {100 * t['violation']:.3f} %)"
+                         + mark)
+    sc = rep["scaling"]
+    lines += ["", "## Scaling (fast solver, new tasks)", "",
+              "Both methods on the fixed grid (solver.tol = null), and the convex method as "
+              f"configured (solver.tol = {sc['tol']}) from each starting N; median and "
+              "slowest call; fallbacks: calls the fast solver handed to Ipopt.", "",
+              "| N | calls | convex [ms] | slowest | fallbacks | jerk [ms] | slowest | "
+              "iterations | fallbacks | convex as configured [ms] | final N |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    fixed, conf = sc["fixed_grid"], sc["configured"]
+    by_N = {m: {p["N"]: p for p in pts} for m, pts in fixed.items()}
+    conf_by_N = {p["N"]: p for p in conf.get("convex", [])}
+    for n in sc["N"]:
+        c, j, k = by_N["convex"][n], by_N.get("jerk", {}).get(n, {}), conf_by_N.get(n, {})
+        lines.append(f"| {n} | {c['calls']} | {_ms(c['time'])} | {_ms(c['max'])} | "
+                     f"{c['fallbacks']} | {_ms(j.get('time'))} | {_ms(j.get('max'))} | "
+                     f"{_f(j.get('iterations'), '.0f')} | {j.get('fallbacks', '—')} | "
+                     f"{_ms(k.get('time'))} | {k.get('final_N', '—')} |")
+    lines += ["", "Least-squares exponent of time in N on the fixed grid: " + ", ".join(
+        f"{k} {v:.2f}" for k, v in sc["exponent"].items()) + "; peak memory (VmHWM) of a "
+        f"fresh process solving jerk at N = {rep['memory']['N']}: "
+        f"{_f(rep['memory']['vmhwm_mb'], '.0f')} MB", ""]
+    lines += ["## Where a new task's time goes [ms]", "",
+              "Exclusive times: the model along the path (path, workspace check, every "
+              "evaluation of the model, those of the checks included), the NLP's data, the "
+              "NLP solves per option set, the convex back-off check, the rest (grids, guess, "
+              "profile, Result).", "",
+              "| method | NLP solver | total | model | NLP data | NLP solves (solves, iterations, "
+              "ms per iteration) | back-off check | rest |", "|---|---|---|---|---|---|---|---|"]
+    for method, by_solver in rep["breakdown"].items():
+        for solver, b in by_solver.items():
+            solves = "; ".join(
+                f"{k} {_ms(v['time'])} ({_f(v['solves'], '.0f')}×, "
+                f"{_f(v['iterations'], '.0f')} it, "
+                f"{_f(v['per_iteration'], '.3f', 1e3)})"
+                + ("" if v["solvers"] == [solver] else f" [{', '.join(v['solvers'])}]")
+                for k, v in b["nlp_solve"].items())
+            lines.append(f"| {method} | {solver} | {_ms(b['total'])} | {_ms(b['model'])} | "
+                         f"{_ms(b['nlp_data'])} | {solves} | {_ms(b['backoff_check'])} | "
+                         f"{_ms(b['rest'])} |")
+    lines += ["", "## Sweeps (local process executor)", "",
+              "Tasks: finished of planned (a sweep stops after its time budget); start-up: "
+              "until the first task of each worker had finished.",
+              "", "| method | workers | tasks | solved | wall [s] | start-up [s] | tasks/s (all) | "
+              "tasks/s (steady) |", "|---|---|---|---|---|---|---|---|"]
+    for method, s in rep["sweeps"].items():
+        if "tasks" not in s:
+            lines.append(f"| {method} | — | — | — | — | — | — | — ({s['reason']}) |")
+            continue
+        lines.append(f"| {method} | {s['workers']} | {s['tasks']} of {s['planned']} "
+                     f"({s['budget']:g} s budget) | {s['solved']} | "
+                     f"{s['wall_time']:.2f} | {s['startup']:.2f} | {s['total_rate']:.1f} | "
+                     f"{_f(s['steady_rate'], '.1f')} |")
+    cold, first = rep["cold_start"], rep["first_run"]
+    lines += ["", "## Cold start", "",
+              f"- `{cold['command']}`: " + (", ".join(f"{w:.2f}" for w in cold["walls"])
+                                            + f" s, median {_f(cold['median'], '.2f')} s"
+                                            if cold["walls"] else f"failed: {cold['error']}"),
+              f"- first run after install, `{first['command']}`: "
+              + (f"{first['wall']:.2f} s, 'compiling' line "
+                 f"{'printed' if first['printed_compiling'] else 'not printed'}"
+                 if first["wall"] is not None else f"failed: {first['error']}"),
+              "", f"Benchmark wall time: {rep['bench_time']:.1f} s"]
     return "\n".join(lines) + "\n"
 
 
-def _plot(rep, path):
+def plot_accuracy(rep: dict, path: Path) -> None:
+    """|error of T| against solve time per method and N; hollow markers: the trajectory
+    breaks a limit by more than LIMIT_TOL. Labels (N) are placed where they overlap no
+    other label and no marker."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    for k, m in enumerate(sorted({x["method"] for x in rep["sweep"]})):
-        pts = [x for x in rep["sweep"] if x["method"] == m]
-        ax.loglog([x["solve_time"] for x in pts], [abs(x["error"]) + 1e-12 for x in pts],
-                  "o-", color=f"C{k}", label=m)
-        for x in pts:
-            ax.annotate(str(x["N"]), (x["solve_time"], abs(x["error"]) + 1e-12), fontsize=7)
+    floor = 1e-9
+    series = {}
+    for p in rep["accuracy"]:
+        series.setdefault(p["method"], []).append(p)
+    pp = next((r for r in rep["methods"] if r["method"] == "phase_plane"), None)
+    if pp is not None and pp["warm_time"] is not None:
+        series["phase_plane"] = [{"N": pp["N"], "time": pp["warm_time"], "error": pp["error"],
+                                  "violation": pp["violation"]}]
+    fig, ax = plt.subplots(figsize=(7.5, 5.0))
+    markers = {"convex": "o", "convex_fixed_grid": "P", "toppra_interpolation": "s",
+               "toppra_collocation": "^", "phase_plane": "D"}
+    labels = []
+    for k, (method, pts) in enumerate(series.items()):
+        pts = sorted(pts, key=lambda p: p["N"])
+        color, marker = f"C{k}", markers.get(method, "o")
+        x = [p["time"] for p in pts]
+        y = [max(abs(p["error"]), floor) for p in pts]
+        ax.plot(x, y, "-", color=color, lw=1.0, alpha=0.6)
+        for xi, yi, p in zip(x, y, pts):
+            broken = p["violation"] > LIMIT_TOL
+            ax.plot([xi], [yi], marker=marker, ms=7, ls="none", color=color,
+                    mfc="none" if broken else color, mew=1.5)
+            labels.append((xi, yi, str(p["N"])))
+        ax.plot([], [], marker=marker, ls="-", color=color, label=method)
     ax.axhline(ACCURACY_GOAL, color="k", ls=":", lw=0.8)
-    ax.set_xlabel("solve time [s]")
-    ax.set_ylabel("relative error of T [-]")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("solve time of a new task [s]")
+    ax.set_ylabel("|relative error of T|")
     ax.set_title("Accuracy against solve time (labels: N)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    handles, names = ax.get_legend_handles_labels()
+    handles += [Line2D([], [], marker="o", ls="none", color="0.3", mfc="none", mew=1.5),
+                Line2D([], [], color="k", ls=":", lw=0.8)]
+    names += [f"breaks a limit by > {100 * LIMIT_TOL:g} %", f"goal {ACCURACY_GOAL:g}"]
+    ax.legend(handles, names, fontsize=8, loc="lower left", framealpha=0.9)
+    ax.margins(0.12)
+    _place_labels(fig, ax, labels)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
+
+
+def _place_labels(fig, ax, labels) -> None:
+    """Annotate each (x, y, text) at the first of a few offsets where the text overlaps no
+    marker, no label placed before and not the legend (the first offset if none is free)."""
+    from matplotlib.transforms import Bbox
+
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    r = 6.0  # px around each marker
+    taken = []
+    for x, y, _ in labels:
+        px, py = ax.transData.transform((x, y))
+        taken.append(Bbox([[px - r, py - r], [px + r, py + r]]))
+    legend = ax.get_legend()
+    if legend is not None:
+        taken.append(legend.get_window_extent(renderer))
+    offsets = [(6, 5), (6, -12), (-6, 5), (-6, -12), (6, 14), (-6, 14), (6, -21), (-6, -21),
+               (14, -3), (-14, -3)]
+    for x, y, text in labels:
+        placed = None
+        for dx, dy in offsets:
+            ann = ax.annotate(text, (x, y), xytext=(dx, dy), textcoords="offset points",
+                              fontsize=7, ha="left" if dx > 0 else "right")
+            box = ann.get_window_extent(renderer)
+            if not any(box.overlaps(o) for o in taken):
+                placed = box
+                break
+            ann.remove()
+        if placed is None:
+            ann = ax.annotate(text, (x, y), xytext=offsets[0], textcoords="offset points",
+                              fontsize=7)
+            placed = ann.get_window_extent(renderer)
+        taken.append(placed)
+
