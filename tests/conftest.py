@@ -16,7 +16,7 @@ def battery():
 
 
 def variants(problem):
-    """Valid tasks beyond the battery config (issue 2 acceptance), by name."""
+    """Valid tasks beyond the battery config, by name (the planner's acceptance cases)."""
     return {
         "battery": problem,
         "right_to_left": problem.replace(path={"pick": [0.1525, -0.72], "place": [-0.1525, -0.72]}),
@@ -35,3 +35,14 @@ def variants(problem):
                                                 "lift": 0.05, "corner": 0.015}),
         "no_velocity_limit": problem.replace(limits={"qd_max": None}),
     }
+
+
+def kinds(problem):
+    """Tasks of different kinds for the accuracy claims: the variants above plus one whose
+    joint-speed limit binds along most of a long traverse and a heavy payload (1 kg, twice
+    the heavy variant's) on motors with little torque to spare over gravity."""
+    return {**variants(problem),
+            "velocity_bound": problem.replace(limits={"qd_max": 3.0},
+                                              path={"pick": [-0.25, -0.72],
+                                                    "place": [0.25, -0.72]}),
+            "heavy": problem.replace(robot={"m_payload": 1.0}, limits={"tau_max": 14.0})}

@@ -75,14 +75,16 @@ def test_monotone_in_jerk_max_and_convex_limit(battery):
                                   pytest.param("unequal_heights", marks=pytest.mark.slow)])
 def test_agrees_with_time_domain_transcription(battery, name):
     """An independent formulation (tests/time_domain.py: uniform time grid, free T, states
-    s, ṡ, s̈, coefficients at the symbolic s) gives the same optimum to 0.5 %."""
+    s, ṡ, s̈, coefficients at the symbolic s) gives the same optimum to solver.tol: the
+    jerk method is held to tol = 1e-4, the time-domain solve at M = 400 is within 2e-5 of
+    its M = 800 value (measured 1.1e-5 and 2.0e-5 apart on these tasks)."""
     from .time_domain import solve_time_domain
 
     problem = variants(battery)[name]
     r = solve(problem, "jerk", 200)
-    T_td, status = solve_time_domain(r.dynamics, 200, r)  # 1e-4 from its M = 800 value
+    T_td, status = solve_time_domain(r.dynamics, 400, r)
     assert status == "Solve_Succeeded"
-    assert abs(r.traversal_time / T_td - 1) < 5e-3, (r.traversal_time, T_td)
+    assert abs(r.traversal_time / T_td - 1) < problem.solver.tol, (r.traversal_time, T_td)
 
 
 def test_optional_joint_jerk_and_torque_rate_limits(battery):

@@ -128,7 +128,12 @@ def test_path_terms_match_model_and_finite_differences(battery):
         h = 1e-6
         cp, cm = dyn.at(s + h), dyn.at(s - h)
         np.testing.assert_allclose((cp.q - cm.q) / (2 * h), c.q_s, atol=1e-6, err_msg=name)
-        np.testing.assert_allclose((cp.q_s - cm.q_s) / (2 * h), c.q_ss, atol=2e-3, err_msg=name)
+        # q'' is smooth inside the segments and jumps with the curvature at the joints (none
+        # of these points within h of one); the central difference's truncation error
+        # h²/6 · q stays below 2e-5 with |q| < 1e8 in the corner arcs (measured
+        # |error| ≤ 7e-6 beside |q''| up to 440)
+        assert np.min(np.abs(s[:, None] - np.asarray(dyn.path.joints)[None, :])) > 2 * h
+        np.testing.assert_allclose((cp.q_s - cm.q_s) / (2 * h), c.q_ss, atol=2e-5, err_msg=name)
         # tau = a2 sdd + a1 sd^2 + a0 equals D a + H v + g for v = f' sd, a = f' sdd + f'' sd^2
         for sd, sdd in ((0.7, 3.0), (2.0, -25.0)):
             tau = c.torque(sdd, sd**2)

@@ -4,12 +4,14 @@ estimated relative error of the traversal time is below solver.tol (both NLP met
 The estimate is local Richardson extrapolation. A solve on the grid G and one on G's every
 other node (G/2, nested in G) give, on every interval K of G/2, the difference δ_K of the
 time the two spend on it; with the transcriptions' order p in Δs (ORDER), the error of G
-on K is δ_K / (2^p − 1). Where the sum of these exceeds tol·T, the intervals of G with the
-largest estimates are bisected, the problem is solved again, and the bisected intervals get
-new estimates from the difference of the two solves on them (the others keep theirs). The
-error concentrates where a limit switches, where the profile rides a curved limit curve
-and at the ends (the ramps from and to rest), so a few rounds of local bisection reach
-1e-4 where uniform refinement would need N ~ 800.
+on K is δ_K / (2^p − 1). Their sum (signed: time that moves between neighbouring
+intervals cancels, as it does in T) is the estimate of T's error. Where it exceeds tol·T,
+the intervals are cut into pieces in proportion to |δ_K|^(1/(p+1)) (the fewest intervals
+for the predicted error, ``subdivision``), the problem is solved again, and the cut
+intervals get new estimates from the change of the time spent on them (the others keep
+theirs). The error concentrates where a limit switches, where the profile rides a curved
+limit curve and at the ends (the ramps from and to rest), so one or two rounds reach 1e-4
+at about 500 intervals, where a uniform grid needs about 800.
 
 The estimate is honest to the extent that the order holds locally: tests/test_refine.py
 compares it with the true error (the converged phase plane, a fine jerk solve) on tasks of
@@ -30,16 +32,15 @@ from ..status import Status
 
 ORDER = 2.0        # the transcriptions' order in Δs (measured 1.2–2.6 between doublings
                    # of the convex grid, erratic where a switch crosses a node)
-MAX_ROUNDS = 8     # bisection rounds after the first estimate (a small N needs more)
+MAX_ROUNDS = 8     # refinement rounds after the first estimate (a small N needs more)
 BUCKETS = 8        # refined grids grow by multiples of N/BUCKETS intervals, so that the
                    # built NLPs of a few sizes serve every task
 SAFETY = 2.0       # the estimate reported and held to tol: the Richardson sum with order 2
                    # times this (alone it undershot the true error by up to 2.2x on the
                    # test tasks, where the order drops near switches)
-MARGIN = 0.5       # bisect until the predicted error is below MARGIN·tol ...
-GROWTH = 0.5       # ... but at most this share of the intervals per round, ...
-COARSE = 30.0      # ... or all of them while the estimate is above COARSE·tol (a coarse
-                   # grid, whose estimate is pre-asymptotic: N = 10 is 6 % off)
+MARGIN = 0.5       # subdivide until the predicted error is below MARGIN·tol ...
+MAX_SPLIT = 4      # ... cutting an interval into at most this many pieces per round (the
+                   # order is only an approximation: a wrong one is corrected next round)
 LIMIT_ROUNDS = 2   # bisections of the intervals whose verified peaks break a limit
 MAX_GROWTH = 8     # the refined grid has at most this many times the configured intervals
 MAX_FLOOR = 1600   # ... or this many, if more (a small solver.N may still reach tol)
@@ -151,8 +152,8 @@ def _local_from(coarse_profile, fine_profile, coarse_grid, fine_grid) -> np.ndar
     """Error estimates per fine interval [s] from solves on a nested coarse grid and on the
     fine one: δ_K / (2^p − 1) on each coarse interval K, shared by its fine intervals in
     proportion to their length."""
-    delta = np.abs(interval_times(coarse_profile, coarse_grid)
-                   - interval_times(fine_profile, coarse_grid))
+    delta = (interval_times(coarse_profile, coarse_grid)
+             - interval_times(fine_profile, coarse_grid))
     share = delta / (2.0**ORDER - 1.0)
     K = np.clip(np.searchsorted(coarse_grid, fine_grid[:-1], side="right") - 1, 0,
                 len(coarse_grid) - 2)
@@ -161,13 +162,69 @@ def _local_from(coarse_profile, fine_profile, coarse_grid, fine_grid) -> np.ndar
     return share[K] * lengths / totals[K]
 
 
+def estimate(local: np.ndarray, result) -> float:
+    """The estimated relative error of T: SAFETY times the sum of the signed local
+    estimates (the Richardson estimate of T's error, in which the local shifts of time
+    between neighbouring intervals cancel as they do in T) over T."""
+    return float(SAFETY * abs(np.sum(local)) / result.traversal_time)
+
+
+def subdivision(local: np.ndarray, target: float, step: int, cap: int) -> np.ndarray:
+    """Pieces per interval (≥ 1, at most MAX_SPLIT) for the fewest intervals whose
+    predicted error Σ e_K / n_K^p is at most target: n_K ∝ e_K^(1/(p+1)) (the Lagrange
+    condition of min Σ n_K), intervals below one piece left whole; the added count rounded
+    up to a multiple of step (adding pieces where the predicted error is largest) and the
+    total kept to cap."""
+    p = ORDER
+    e = np.abs(np.asarray(local, dtype=float))
+    split = e > 0
+    c = 0.0
+    for _ in range(20):           # the whole intervals' errors count against the target
+        budget = target - np.sum(e[~split])
+        if budget <= 0 or not split.any():
+            split = e > 0
+            c = np.inf
+            break
+        w = e[split] ** (1.0 / (p + 1.0))
+        c = (np.sum(w) / budget) ** (1.0 / p)
+        keep = np.zeros_like(split)
+        keep[split] = c * w > 1.0
+        if np.array_equal(keep, split):
+            break
+        split = keep
+    n = np.ones(len(e), dtype=int)
+    if np.isfinite(c):
+        n[split] = np.ceil(c * e[split] ** (1.0 / (p + 1.0))).astype(int)
+    else:
+        n[split] = MAX_SPLIT
+    n = np.minimum(n, MAX_SPLIT)
+    room = cap - len(e)
+    while np.sum(n - 1) > room and np.any(n > 1):   # over the cap: the smallest splits go
+        n[np.argmin(np.where(n > 1, e, np.inf))] -= 1
+    for _ in range((-int(np.sum(n - 1))) % step):  # round up to the bucket size
+        gain = np.where(n < MAX_SPLIT, e / n**p - e / (n + 1.0)**p, -np.inf)
+        n[np.argmax(gain)] += 1
+    return n
+
+
+def subdivide(grid: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """grid with interval k cut into n[k] equal pieces."""
+    pieces = [np.linspace(a, b, m + 1)[:-1] for a, b, m in zip(grid[:-1], grid[1:], n)]
+    return np.append(np.concatenate(pieces), grid[-1])
+
+
 def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
     """Solve to the tolerance: solve_on(grid, role) -> Result for any grid, role "main"
     (the configured grid: its failures are the solve's), "estimate" (the coarse solve,
     which only feeds the estimate: it may be a looser one) or "refine" (a refined grid);
     returns the final Result and the Refinement. A failed estimate or refinement solve
     ends the refinement with the last result (and says so). n_base: the configured N (the
-    bucket size); keep: path parameters that stay nodes of the coarse grid (joints)."""
+    bucket size); keep: path parameters that stay nodes of the coarse grid (joints).
+
+    Each round cuts the intervals into the pieces ``subdivision`` predicts from their
+    estimates, solves on the new grid and re-estimates the cut intervals from the change
+    of the time spent on them: an interval cut into n had the error e, now e / n^p, so the
+    change is e (1 − n^−p) and the new error the change / (n^p − 1)."""
     coarse = coarse_of(grid, keep)
     r = solve_on(grid, "main")
     try:
@@ -180,44 +237,34 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
     step = max(1, n_base // BUCKETS)
     last, stalls = np.inf, 0
     n_max = max(MAX_GROWTH * n_base, MAX_FLOOR)
-    while SAFETY * np.sum(local) > tol * r.traversal_time and rounds < MAX_ROUNDS:
-        stalls = stalls + 1 if np.sum(local) > STALL * last else 0
+    while estimate(local, r) > tol and rounds < MAX_ROUNDS:
+        stalls = stalls + 1 if estimate(local, r) > STALL * last else 0
         if stalls >= 2:
-            return r, Refinement(float(SAFETY * np.sum(local) / r.traversal_time),
+            return r, Refinement(estimate(local, r),
                                  len(grid) - 1, rounds, local,
                                  "the estimate stopped decreasing with the grid")
         if len(grid) - 1 >= n_max:
-            return r, Refinement(float(SAFETY * np.sum(local) / r.traversal_time),
+            return r, Refinement(estimate(local, r),
                                  len(grid) - 1, rounds, local,
                                  f"the grid reached {n_max} intervals")
-        last = np.sum(local)
-        share = 1.0 if SAFETY * last > COARSE * tol * r.traversal_time else GROWTH
+        last = estimate(local, r)
         target = MARGIN * tol * r.traversal_time / SAFETY
-        order = np.argsort(-local)
-        # bisecting an interval divides its error by about 2^p
-        remaining = np.sum(local) - np.cumsum(local[order]) * (1 - 2.0**-ORDER)
-        ok = np.flatnonzero(remaining <= target)
-        need = int(ok[0]) + 1 if len(ok) else len(local)
-        n_bisect = min(len(local), int(np.ceil(need / step)) * step,
-                       max(step, int(share * len(local)) // step * step))
-        which = np.sort(order[:n_bisect])
-        new_grid = bisect(grid, which)
+        n = subdivision(local, target, step, n_max)
+        new_grid = subdivide(grid, n)
         try:
             r_new = solve_on(new_grid, "refine")
         except (InfeasibleError, SolverError) as exc:
-            return r, Refinement(float(SAFETY * np.sum(local) / r.traversal_time),
+            return r, Refinement(estimate(local, r),
                                  len(grid) - 1, rounds, local,
                                  f"a refined solve failed: {exc}")
-        # the bisected intervals: new estimates from the two solves on them
+        cut = n > 1
         old_t = interval_times(r.profile, grid)
         new_t = interval_times(r_new.profile, grid)
-        fine_local = np.repeat(local, 1)  # on the old grid
-        fine_local[which] = np.abs(old_t[which] - new_t[which]) / (2.0**ORDER - 1.0)
-        # onto the new grid: a bisected interval's estimate shared by its halves
-        K = np.clip(np.searchsorted(grid, new_grid[:-1], side="right") - 1, 0, len(grid) - 2)
-        halves = np.isin(K, which)
-        local = np.where(halves, 0.5 * fine_local[K], fine_local[K])
+        on_old = local.copy()
+        on_old[cut] = (old_t[cut] - new_t[cut]) / (n[cut] ** ORDER - 1.0)
+        # onto the new grid: a cut interval's estimate shared by its pieces
+        local = np.repeat(on_old / n, n)
         grid, r = new_grid, r_new
         rounds += 1
-    return r, Refinement(error_estimate=float(SAFETY * np.sum(local) / r.traversal_time),
+    return r, Refinement(error_estimate=estimate(local, r),
                          N=len(grid) - 1, rounds=rounds, local=local)

@@ -1,0 +1,142 @@
+"""Accuracy to a tolerance (planners/refine.py): the estimate of T's error against the true
+error on tasks of different kinds, small starting grids, the subdivision rule, and a
+trajectory whose verified peaks break a limit never reported as optimal."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from diamond_ocp import SolverError
+from diamond_ocp.coefficients import PathDynamics
+from diamond_ocp.planners import refine
+from diamond_ocp.planners.phase_plane import solve_phase_plane
+from diamond_ocp.plan import Planner
+from diamond_ocp.status import Status
+
+from .conftest import kinds
+
+TOL = 1e-4          # the default solver.tol, which the battery config keeps
+JERK_TARGET = 2e-4  # the jerk method's target against a fine-grid jerk solve
+# The converged references: the phase plane in 4000 steps (its T moves by < 1e-6 from 2000
+# steps) and the jerk method on a fixed grid of 1600 intervals, itself ~1e-5 from the
+# optimum (its change from 800 intervals): below that the jerk figures are not resolved.
+PP_STEPS, JERK_REF_N, JERK_REF_FLOOR = 4000, 1600, 2e-5
+# The estimate against the true error: 0.8–3.2 measured on the convex tasks below; it is
+# held to [0.4, 8] (a factor 2 beyond either side) so that it stays an error bar.
+EST_LOW, EST_HIGH = 0.4, 8.0
+
+CONVEX_TASKS = ["battery", "heavy_payload_weak_motor", "bigger_robot", "velocity_bound",
+                "heavy", pytest.param("unequal_heights", marks=pytest.mark.slow),
+                pytest.param("off_centre_big_corner", marks=pytest.mark.slow),
+                pytest.param("arm_through_pi", marks=pytest.mark.slow),
+                pytest.param("no_velocity_limit", marks=pytest.mark.slow)]
+JERK_TASKS = ["battery", "heavy_payload_weak_motor", "velocity_bound",
+              pytest.param("bigger_robot", marks=pytest.mark.slow),
+              pytest.param("heavy", marks=pytest.mark.slow)]
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner()
+
+
+def convex(problem):
+    return problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
+
+
+@pytest.mark.parametrize("name", CONVEX_TASKS)
+def test_convex_estimate_against_the_true_error(battery, planner, name):
+    """With the default settings the convex T is within tol of the converged phase plane,
+    and the reported estimate is within [EST_LOW, EST_HIGH] of the true error."""
+    problem = convex(kinds(battery)[name])
+    assert problem.solver.tol == TOL
+    ref = solve_phase_plane(problem, PP_STEPS).traversal_time
+    r = planner.solve(problem)
+    true = r.traversal_time / ref - 1
+    est = r.summary()["error_estimate"]
+    assert 0 <= true <= TOL, (name, true)
+    assert est <= TOL and r.warnings == (), (name, est, r.warnings)
+    assert EST_LOW * true <= est <= EST_HIGH * true, (name, est, true)
+    assert r.info["final_N"] > r.info["initial_N"] == 200
+
+
+@pytest.mark.parametrize("name", JERK_TASKS)
+def test_jerk_estimate_against_a_fine_grid(battery, planner, name):
+    """With the default settings the jerk T is within JERK_TARGET of a fixed fine-grid
+    solve, and the estimate does not understate the error the reference resolves."""
+    problem = kinds(battery)[name]
+    ref = planner.solve(problem.replace(solver={"tol": None}), "jerk", JERK_REF_N)
+    r = planner.solve(problem, "jerk")
+    true = abs(r.traversal_time / ref.traversal_time - 1)
+    est = r.summary()["error_estimate"]
+    assert true <= JERK_TARGET, (name, true)
+    assert est <= TOL and r.warnings == (), (name, est, r.warnings)
+    assert true <= EST_HIGH * est + JERK_REF_FLOOR, (name, est, true)
+
+
+@pytest.mark.parametrize("method", ["convex", "jerk"])
+@pytest.mark.parametrize("N", [10, 40])
+def test_a_small_starting_grid_reaches_the_tolerance(battery, planner, method, N):
+    """N is only the starting grid: from 10 or 40 intervals (6 % and 2 % off alone) the
+    refinement reaches the same accuracy as from the default."""
+    problem = convex(battery) if method == "convex" else battery
+    if method == "convex":
+        ref = solve_phase_plane(problem, PP_STEPS).traversal_time
+        bound = TOL
+    else:
+        ref = planner.solve(problem.replace(solver={"tol": None}), "jerk",
+                            JERK_REF_N).traversal_time
+        bound = JERK_TARGET
+    alone = planner.solve(problem.replace(solver={"tol": None}), method, N)
+    r = planner.solve(problem, method, N)
+    assert abs(alone.traversal_time / ref - 1) > 10 * TOL  # the test means something
+    assert abs(r.traversal_time / ref - 1) <= bound, (method, N, r.traversal_time / ref - 1)
+    assert r.summary()["error_estimate"] <= TOL and r.warnings == ()
+    assert r.info["initial_N"] == N and r.info["final_N"] > N
+
+
+def test_tol_null_is_the_configured_grid(battery, planner):
+    r = planner.solve(convex(battery).replace(solver={"tol": None}))
+    s = r.summary()
+    assert r.N == 200 and s.get("error_estimate") is None
+
+
+def test_subdivision_meets_its_prediction():
+    """The pieces predicted by ``subdivision`` bring Σ e/n^p to the target (where MAX_SPLIT
+    allows it), add a multiple of the bucket step, and leave error-free intervals whole."""
+    rng = np.random.default_rng(3)
+    e = rng.lognormal(-12, 2, 300) * (rng.random(300) < 0.7)
+    target = 0.2 * np.sum(e)  # reachable: MAX_SPLIT = 4 pieces bring it to 1/16
+    n = refine.subdivision(e, target, 25, 10_000)
+    assert np.all((1 <= n) & (n <= refine.MAX_SPLIT))
+    assert np.sum(n - 1) % 25 == 0
+    assert np.all(n[e == 0] == 1)
+    assert np.sum(e / n**refine.ORDER) <= target
+    # the fewest: one piece less on any cut interval breaks the target, unless the bucket
+    # rounding added it
+    assert np.sum(e / np.maximum(n - (n > 1), 1) ** refine.ORDER) > target
+    # the cap holds
+    assert np.sum(refine.subdivision(e, 1e-30, 1, 450)) <= 450
+
+
+def test_subdivide_keeps_the_nodes():
+    grid = np.array([0.0, 0.1, 0.3, 0.6])
+    new = refine.subdivide(grid, np.array([1, 3, 2]))
+    np.testing.assert_allclose(new, [0, 0.1, 0.1 + 0.2 / 3, 0.1 + 0.4 / 3, 0.3, 0.45, 0.6])
+    assert np.all(np.isin(grid, new))
+
+
+def test_broken_limits_are_not_reported_as_optimal(battery):
+    """A trajectory whose verified peaks exceed a limit by more than LIMIT_TOL raises
+    SolverError with status limits_exceeded, naming the limit (here: a solve with 2 % more
+    torque checked against the configured limit, without the grid to refine)."""
+    problem = convex(battery).replace(solver={"tol": None})
+    lim = problem.limits
+    loose = Planner().solve(problem.replace(limits={"tau_max": lim.tau_max * 1.02}))
+    claimed = dataclasses.replace(loose, dynamics=PathDynamics(problem))
+    with pytest.raises(SolverError) as info:
+        refine.verified(claimed)
+    assert info.value.result.status is Status.LIMITS_EXCEEDED
+    assert "tau_max" in str(info.value) and "%" in str(info.value)
+    assert refine.verified(loose) is loose  # against its own limits it keeps them
