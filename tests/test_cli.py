@@ -50,7 +50,7 @@ def test_default_method_and_out_dir(tmp_path, monkeypatch, capsys):
     cfg = write_config(tmp_path, name="cell.yaml")
     assert main(["solve", str(cfg)]) == 0
     summary = json.loads((tmp_path / "out" / "cell" / "summary.json").read_text())
-    assert summary["method"] == "jerk" and summary["peak_jerk_ratio"] <= 1.01
+    assert summary["method"] == "jerk" and summary["peak_jerk_ratio"] <= 1 + 1e-6  # a variable
 
 
 def test_bad_config_exit_2_and_no_output(tmp_path, capsys):

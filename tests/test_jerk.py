@@ -1,4 +1,4 @@
-"""Jerk-limited solve (issue 4): limits in time, rest with s'' = 0, convergence, ordering."""
+"""Jerk-limited solve: limits in time, rest with s'' = 0, convergence, ordering."""
 
 import numpy as np
 import pytest
@@ -7,9 +7,12 @@ from diamond_ocp.plan import solve
 
 from .conftest import variants
 
-LIMIT_TOL = 5e-3   # torques and joint speeds within 0.5 % at every CSV row
-JERK_TOL = 1e-2    # path jerk within 1 % (sddd column)
-JERK_FD_TOL = 2e-2  # finite difference of sdd at 1 kHz within 2 %
+from diamond_ocp.result import LIMIT_TOL  # every limit within 0.5 % at every CSV row
+
+# The path jerk is a variable of the jerk NLP, held to jerk_max at the solver's tolerance:
+# the sddd column keeps it to rounding; the difference quotient of s̈ at 1 kHz averages it.
+JERK_TOL = 1e-6
+JERK_FD_TOL = 1e-6
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +91,7 @@ def test_agrees_with_time_domain_transcription(battery, name):
 
 
 def test_optional_joint_jerk_and_torque_rate_limits(battery):
-    """limits.joint_jerk_max and limits.tau_rate_max hold on the 1 kHz trajectory (2 %)."""
+    """limits.joint_jerk_max and limits.tau_rate_max hold at the verified peaks (LIMIT_TOL)."""
     free = solve(battery, "jerk", 200)
     peaks = free.summary()
     for key, peak_key in (("joint_jerk_max", "peak_joint_jerk"),
@@ -96,9 +99,10 @@ def test_optional_joint_jerk_and_torque_rate_limits(battery):
         bound = 0.3 * peaks[peak_key]  # well below what the unconstrained solution uses
         r = solve(battery.replace(limits={key: bound}), "jerk", 200)
         s = r.summary()
-        assert s[peak_key] <= bound * 1.02, (key, s[peak_key], bound)
+        assert s[peak_key] <= bound * (1 + LIMIT_TOL), (key, s[peak_key], bound)
         assert r.traversal_time > free.traversal_time
-        assert s["peak_torque_ratio"] <= 1.005 and s["peak_jerk_ratio"] <= 1.01
+        assert s["peak_torque_ratio"] <= 1 + LIMIT_TOL
+        assert s["peak_jerk_ratio"] <= 1 + JERK_TOL
 
 
 def test_third_derivatives_against_finite_differences(battery):

@@ -1,4 +1,4 @@
-"""Phase-plane baseline (issue 3): switching-point logic on a built case, and the
+"""Phase-plane baseline: switching-point logic on a built case, and the
 jerk-limited variant against the jerk-limited optimum."""
 
 import numpy as np
@@ -8,10 +8,11 @@ from diamond_ocp.coefficients import Coefficients
 from diamond_ocp.limits import JointSpeed, Torque
 from diamond_ocp.mpvc import AccelerationRows, speed_b_max
 from diamond_ocp.plan import solve
+from diamond_ocp.result import LIMIT_TOL
 from diamond_ocp.planners.convex import solve_convex
 from diamond_ocp.planners.phase_plane import phase_plane_curves, solve_phase_plane
 
-from .conftest import variants
+from .conftest import kinds
 from .fakes import ConstantDynamics
 
 
@@ -72,31 +73,46 @@ def test_switching_logic_against_the_optimiser(built):
     cx = solve_convex(problem, 800, dyn=dyn)
     assert abs(pp.traversal_time / cx.traversal_time - 1) < 2e-3
     d = pp.sample(20000)
-    assert np.max(np.abs([d["tau1"], d["tau2"]])) <= 1.005
-    assert np.max(np.abs([d["qd1"], d["qd2"]])) <= 1.5 * 1.005
+    assert np.max(np.abs([d["tau1"], d["tau2"]])) <= 1 + LIMIT_TOL
+    assert np.max(np.abs([d["qd1"], d["qd2"]])) <= 1.5 * (1 + LIMIT_TOL)
+
+
+# The jerk-limited phase plane (one plateau acceleration per segment between S-curves) is
+# a heuristic: on tasks where the torque limit leaves room above gravity it is within 2.2 %
+# of the jerk optimum (measured 2.1, 1.0, 1.3 % on the three below; the README's table);
+# GAP bounds them with a margin. Where little torque is left over gravity (heavy payload
+# on weak motors) one plateau per segment cannot follow the torque limit: measured 40.7 %
+# and 28-35 %, the README says so; WEAK_GAP bounds those.
+GAP, WEAK_GAP = 0.03, 0.5
 
 
 @pytest.fixture(scope="module")
 def jerk_cases(battery):
-    v = variants(battery)
-    return {k: v[k] for k in ("battery", "unequal_heights", "arm_through_pi")}
+    v = kinds(battery)
+    return {k: v[k] for k in ("battery", "unequal_heights", "arm_through_pi",
+                              "heavy_payload_weak_motor")}
 
 
 def test_jerk_limited_phase_plane(jerk_cases):
     """Every limit at every 1 kHz row, s'' = 0 at the ends, and T between the jerk-limited
-    optimum (minus 0.5 %) and 10 % above it."""
+    optimum (minus its tolerance) and GAP above it (WEAK_GAP where little torque is left
+    over gravity)."""
     for name, problem in jerk_cases.items():
         r = solve(problem, "phase_plane", 200)
         assert r.info.get("jerk_limited")
         opt = solve(problem, "jerk", 200).traversal_time
-        assert opt * (1 - 5e-3) <= r.traversal_time <= opt * 1.10, (name, r.traversal_time, opt)
+        gap = WEAK_GAP if name == "heavy_payload_weak_motor" else GAP
+        assert opt * (1 - problem.solver.tol) <= r.traversal_time <= opt * (1 + gap), \
+            (name, r.traversal_time, opt)
         d = r.sample()
         lim = problem.limits
-        assert np.max(np.abs([d["tau1"], d["tau2"]])) <= lim.tau_max * 1.005, name
-        assert np.max(np.abs([d["qd1"], d["qd2"]])) <= lim.qd_max * 1.005, name
-        assert np.max(np.abs(d["sddd"])) <= lim.jerk_max * 1.01, name
+        assert np.max(np.abs([d["tau1"], d["tau2"]])) <= lim.tau_max * (1 + LIMIT_TOL), name
+        assert np.max(np.abs([d["qd1"], d["qd2"]])) <= lim.qd_max * (1 + LIMIT_TOL), name
+        # the S-curves' jerk is ±jerk_max exactly (piecewise constant); the difference
+        # quotient of s̈ at 1 kHz averages it over the samples: no excess either
+        assert np.max(np.abs(d["sddd"])) <= lim.jerk_max * (1 + 1e-9), name
         fd = np.diff(d["sdd"]) / np.diff(d["t"])
-        assert np.max(np.abs(fd)) <= lim.jerk_max * 1.02, name
+        assert np.max(np.abs(fd)) <= lim.jerk_max * (1 + 1e-6), name
         assert abs(d["sdd"][0]) < 1e-9 and abs(d["sdd"][-1]) < 1e-9
         assert abs(d["sd"][0]) < 1e-9 and abs(d["sd"][-1]) < 1e-9
         np.testing.assert_allclose([d["x"][-1], d["y"][-1]], problem.path.place, atol=1e-9)

@@ -1,14 +1,16 @@
-"""Bad input, infeasible tasks, solver failures (issue 7), and property-based tests."""
+"""Bad input, infeasible tasks, solver failures, and property-based tests."""
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from diamond_ocp import (ConfigError, DiamondError, InfeasibleError, PathError, SolverError,
+from diamond_ocp import (ConfigError, InfeasibleError, PathError, SolverError,
                          Status)
 from diamond_ocp.cli import main
+from diamond_ocp.coefficients import PathDynamics
 from diamond_ocp.plan import solve
+from diamond_ocp.result import LIMIT_TOL
 
 from .test_cli import write_config
 
@@ -105,11 +107,26 @@ def tasks(draw):
     }
 
 
-# Mirror images and reversed tasks are the same problem in exact arithmetic; the bound
-# back-off (solvers.BACKOFF_TOL) is switched on by sampled limit excesses, which round
-# differently between them, and then moves T by up to ~1e-4 at N = 100 (1e-4 seen in 200
-# examples) — well inside the discretisation error of ~4e-3 at that N.
-SYMMETRY_TOL = 3e-4
+# Mirror images and reversed tasks are the same problem in exact arithmetic, but their
+# grids are refined independently (the estimates round differently), each to tol = 1e-4 of
+# the optimum: their T may differ by up to twice that.
+SYMMETRY_TOL = 2e-4
+
+
+def _assert_cannot_hold(problem, s):
+    """At s no s̈ keeps |a2_i s̈ + a0_i| ≤ tau_max for both arms (at ṡ = 0): the intervals
+    of s̈ that each arm allows do not meet."""
+    c = PathDynamics(problem).at(np.array([s]))
+    tau = problem.limits.tau_max
+    lo, hi = -np.inf, np.inf
+    for i in range(2):
+        a2, a0 = c.a2[0, i], c.a0[0, i]
+        if abs(a2) < 1e-12:
+            assert abs(a0) > tau * (1 - 1e-6)
+            return
+        ends = sorted(((-tau - a0) / a2, (tau - a0) / a2))
+        lo, hi = max(lo, ends[0]), min(hi, ends[1])
+    assert lo > hi * (1 - 1e-9) - 1e-9, (s, lo, hi)
 
 
 def _check_task(battery, task):
@@ -119,13 +136,17 @@ def _check_task(battery, task):
         return  # e.g. the drawn geometry breaks a path rule: a documented error
     try:
         r = solve(problem)
-    except (PathError, InfeasibleError, SolverError) as exc:
-        assert isinstance(exc, DiamondError)
+    except PathError as exc:   # the geometry: the message names the key or the place
+        assert "path" in str(exc) or "singularity" in str(exc) or "reach" in str(exc), exc
+        return
+    except InfeasibleError as exc:   # only where no path acceleration holds the robot
+        assert exc.s is not None, exc
+        _assert_cannot_hold(problem, exc.s)
         return
     lim = problem.limits
     d = r.sample()
-    assert np.max(np.abs([d["tau1"], d["tau2"]])) <= lim.tau_max * 1.005
-    assert np.max(np.abs([d["qd1"], d["qd2"]])) <= lim.qd_max * 1.005
+    assert np.max(np.abs([d["tau1"], d["tau2"]])) <= lim.tau_max * (1 + LIMIT_TOL)
+    assert np.max(np.abs([d["qd1"], d["qd2"]])) <= lim.qd_max * (1 + LIMIT_TOL)
     # relaxing a limit never increases T
     for change in ({"tau_max": lim.tau_max * 1.2}, {"qd_max": lim.qd_max * 1.2}):
         assert solve(problem.replace(limits=change)).traversal_time <= r.traversal_time * (1 + 1e-6)
@@ -170,12 +191,14 @@ def test_random_tasks_many(battery, task):
 
 
 @pytest.mark.parametrize("method", ["convex", "jerk", "phase_plane"])
-def test_coarsest_grid_gives_a_trajectory_or_a_documented_error(battery, method):
+def test_coarsest_grid_gives_a_trajectory_within_the_limits(battery, method):
     """N = 10 (the minimum) once gave a convex solution resting inside the path and a
-    hanging jerk solve; now: a finite trajectory close to the limits, or a DiamondError."""
-    try:
-        r = solve(battery, method, 10)
-    except DiamondError:
-        return
-    assert np.isfinite(r.traversal_time) and r.traversal_time < 1.0
-    assert r.peak_torque_ratio < 1.05  # coarse grid: a few percent between the nodes
+    hanging jerk solve; now a trajectory that keeps every limit it enforces at the verified
+    peaks, as fast as from the default N to the tolerance (the NLP methods refine N = 10
+    to it; the phase plane's N is its step count: 10 steps of the S-curve search)."""
+    r = solve(battery, method, 10)
+    assert r.status.ok and np.isfinite(r.traversal_time)
+    assert r.worst_excess() <= LIMIT_TOL, r.worst_excess()
+    T_default = solve(battery, method).traversal_time
+    bound = 2 * battery.solver.tol if method != "phase_plane" else 0.01
+    assert abs(r.traversal_time / T_default - 1) <= bound, (r.traversal_time, T_default)

@@ -15,6 +15,7 @@ import pytest
 import yaml
 
 from diamond_ocp.cli import main
+from diamond_ocp.result import LIMIT_TOL
 from diamond_ocp.studies.sweep import (INVALID, RESULTS, load_sweep, read_results, run_sweep,
                                        sweep_from_dict)
 
@@ -60,7 +61,7 @@ def test_rows_and_statuses(serial_rows):
     by = {(r["path.place[0]"], r["limits.tau_max"]): r for r in serial_rows}
     ok = by[(0.1525, 20.0)]
     assert ok["status"] == "optimal" and 0.2 < ok["traversal_time"] < 0.3
-    assert ok["peak_torque_ratio"] <= 1.005 and ok["N"] == 40 and ok["method"] == "convex"
+    assert ok["peak_torque_ratio"] <= 1 + LIMIT_TOL and ok["N"] == 40 and ok["method"] == "convex"
     assert by[(0.1525, 12.0)]["traversal_time"] > ok["traversal_time"]  # weaker motors
     assert by[(0.1525, 0.5)]["status"] == "infeasible"
     assert "gravity" in by[(0.1525, 0.5)]["message"] or "torque" in by[(0.1525, 0.5)]["message"]

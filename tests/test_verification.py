@@ -1,0 +1,94 @@
+"""What is reported about a trajectory does not depend on how it is exported: peaks and
+active limits from the verification (Result.verification), warnings for the limits a method
+does not enforce, and jerk solutions without chattering."""
+
+import json
+
+import numpy as np
+import pytest
+
+from diamond_ocp.cli import main
+from diamond_ocp.plan import solve
+
+from .conftest import kinds
+from .test_cli import write_config
+
+RATIO_KEYS = ("peak_torque_ratio", "peak_velocity_ratio", "peak_jerk_ratio")
+
+
+@pytest.fixture(scope="module")
+def jerk_result(battery):
+    return solve(battery, "jerk")
+
+
+@pytest.mark.parametrize("rate", [100.0, 1.0])
+def test_peaks_do_not_depend_on_the_export_rate(battery, jerk_result, rate):
+    """At 100 Hz the old peaks read 0.990 for the torque and at 1 Hz 0.136; the verified
+    peaks and active limits are the same at every output.sample_rate (the same solve), and
+    the torque limit, which the jerk optimum rides, stays among the active limits."""
+    r = solve(battery.replace(output={"sample_rate": rate}), "jerk")
+    s, ref = r.summary(), jerk_result.summary()
+    for key in RATIO_KEYS:
+        assert s[key] == pytest.approx(ref[key], rel=1e-9), key
+    assert s["peak_torque_ratio"] > 0.999
+    frac = s["active_constraints"]["fraction_of_time"]
+    assert frac == pytest.approx(ref["active_constraints"]["fraction_of_time"], rel=1e-9)
+    assert frac["tau1"] > 0 and frac["tau2"] > 0
+    assert len(r.sample()["t"]) < len(jerk_result.sample()["t"]) / 5  # fewer rows exported
+
+
+def test_the_verification_is_finer_than_the_export(jerk_result):
+    """The verified peak is at least the largest value on the 1 kHz rows (it includes them
+    or finer points) and above 0.999 where the optimum rides the limit."""
+    d = jerk_result.sample()
+    tau_max = jerk_result.problem.limits.tau_max
+    csv_peak = np.max(np.abs([d["tau1"], d["tau2"]])) / tau_max
+    assert jerk_result.summary()["peak_torque_ratio"] >= csv_peak * (1 - 1e-9)
+
+
+def test_a_limit_the_method_does_not_enforce_is_warned(tmp_path, capsys):
+    """joint_jerk_max with method convex: a warning on stderr and in summary.json, the
+    peak ratio printed with '(not enforced by convex)'."""
+    cfg = write_config(tmp_path, lambda d: d["limits"].update(joint_jerk_max=500.0))
+    out = tmp_path / "out"
+    assert main(["solve", str(cfg), "--method", "convex", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "warning: limits.joint_jerk_max = 500 rad/s³ is not enforced by method 'convex'" \
+        in cap.err
+    assert "warning: limits.jerk_max" in cap.err  # the path jerk neither
+    summary = json.loads((out / "summary.json").read_text())
+    assert any("joint_jerk_max" in w for w in summary["warnings"])
+    assert summary["peak_joint_jerk_ratio"] > 1  # the convex optimum does break it
+    line = next(x for x in cap.out.splitlines() if "joint_jerk_max" in x)
+    assert "(not enforced by convex)" in line
+
+
+def test_every_peak_that_has_a_limit_is_printed(tmp_path, capsys):
+    cfg = write_config(tmp_path, lambda d: d["limits"].update(tau_rate_max=2000.0,
+                                                            accel_max=40.0))
+    assert main(["solve", str(cfg), "--method", "convex", "--out", str(tmp_path / "o")]) == 0
+    text = capsys.readouterr().out
+    for key in ("tau_max", "qd_max", "jerk_max", "tau_rate_max", "accel_max"):
+        assert f"/{key}" in text, key
+
+
+def _full_jerk_sign_changes(result) -> int:
+    """Sign changes of s⃛ at 1 kHz among the samples where |s⃛| > jerk_max / 2."""
+    J = result.problem.limits.jerk_max
+    j = result.sample()["sddd"] / J
+    big = np.sign(j[np.abs(j) > 0.5])
+    return int(np.sum(big[1:] != big[:-1]))
+
+
+@pytest.mark.parametrize("name, J, most", [
+    # measured with the default settings: 14 and 8 (before the speed-level limits were
+    # imposed inside the intervals: 150 and 30 on the configured grid)
+    ("velocity_bound", 3000.0, 16), ("battery", 1e4, 10)])
+def test_jerk_solutions_do_not_chatter(battery, name, J, most):
+    """Where the joint-speed limit is active the jerk-limited optimum is not unique (a
+    singular arc) and a transcription that checks the speed only at the nodes let s⃛
+    alternate between ±jerk_max there; the count of full-jerk sign changes stays near the
+    profile's switches."""
+    problem = kinds(battery)[name].replace(limits={"jerk_max": J})
+    r = solve(problem, "jerk")
+    assert _full_jerk_sign_changes(r) <= most
