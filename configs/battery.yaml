@@ -1,4 +1,4 @@
-# diamond_ocp battery-sorting example (SPEC §5): an engineering estimate of a
+# diamond_ocp battery-sorting example (keys: docs/reference.md, Config): an estimate of a
 # Diamond-sized robot moving an 18650-size cell (about 50 g) over an Adept-like
 # 25 / 305 / 25 mm path. Not the paper's numbers (its Section 6 is not available).
 robot:
@@ -17,6 +17,8 @@ limits:
   tau_max: 20.0     # [N m]
   qd_max: 6.0       # [rad/s], optional
   jerk_max: 1000.0  # path jerk [m/s^3], optional (absent or null: no jerk limit)
+  # optional, absent here: joint_jerk_max [rad/s^3], tau_rate_max [N m/s] (method jerk),
+  # accel_max [m/s^2] and speed_max [m/s] (the platform's, Euclidean norms)
 path:
   pick: [-0.1525, -0.72]   # [m]
   place: [0.1525, -0.72]   # [m]
@@ -24,6 +26,9 @@ path:
   corner: 0.0125           # corner size x1 = y1 [m]
 solver:
   method: jerk      # convex | jerk | phase_plane; default: jerk if jerk_max is set, else convex
-  N: 200            # grid intervals, optional
+  N: 200            # intervals of the starting grid, optional, default 200
+  tol: 1.0e-4       # relative error of the traversal time accepted (the grid is refined
+                    # until the estimate is below it), optional; null: the N grid alone
+  nlp_solver: fast  # fast (default; Ipopt where it fails) | ipopt
 output:
   sample_rate: 1000 # [Hz], optional, default 1000

@@ -1,6 +1,6 @@
 # Traversal-time map of the battery robot over the place position on the conveyor
 # (python -m diamond_ocp sweep configs/battery.yaml configs/sweep_place.yaml).
-# Keys: any number of the config (SPEC §5) or a point coordinate; values as a list or an
+# Keys: any number of the config (docs/reference.md) or a point coordinate; values as a list or an
 # evenly spaced range {start, stop, num} (both ends included); combined as a grid.
 method: jerk            # optional; default: the config's solver.method
 N: 200                  # optional; default: the config's solver.N

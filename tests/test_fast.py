@@ -91,7 +91,7 @@ def test_jerk_nlp_reaches_ipopts_optimum(battery, name):
     si = IpoptSolver().solve(nlp, data, "jerk", 3000)
     assert sf.status is Status.OPTIMAL and si.status is Status.OPTIMAL, name
     h = nlp.x["h"]
-    T_f, T_i = np.sum(sf.x[h]), np.sum(si.x[h])
+    T_f, T_i = np.sum(data.physical(sf.x)[h]), np.sum(data.physical(si.x)[h])
     # the jerk NLP converges to tol 1e-10 (both): T agrees to ~1e-9
     assert abs(T_f / T_i - 1) < T_TOL, (name, T_f, T_i)
     c = nlp.x["c"]

@@ -48,6 +48,11 @@ class NLPData:
     lbg: np.ndarray
     ubg: np.ndarray
     x0: np.ndarray
+    x_scale: np.ndarray | None = None  # the physical unknowns are x · x_scale (None: x)
+
+    def physical(self, x: np.ndarray) -> np.ndarray:
+        """The unknowns in their units from a solution x of the NLP."""
+        return x if self.x_scale is None else x * self.x_scale
 
 
 def _blocks(N: int, shapes: tuple):

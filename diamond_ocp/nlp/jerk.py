@@ -53,7 +53,7 @@ def _segments(shapes):
     """The interval block's parameters, in order: (label, width) pairs. The numeric side
     (JerkNLP.data) fills them in the same order."""
     P = len(CHECK_FRACTIONS)
-    out = [("ds", 1), ("offsets", P)]
+    out = [("ds", 1), ("h_scale", 1), ("offsets", P)]
     for j in range(P):
         for sh in shapes:
             if sh.order <= 2:
@@ -69,18 +69,14 @@ def _segments(shapes):
 
 def _interval_function(shapes) -> ca.Function:
     """The rows of one interval as an SX Function of (z, q): z = (a_k, c_k, a_k+1, c_k+1,
-    h_k), q the parameters of _segments. Rows: the two kinematic links; per piecewise-
+    η_k) with the duration h_k = η_k h̄_k (h̄_k, the guess's, a parameter: η is of order
+    one, as the solvers' initial point and scaling expect), q the parameters of _segments. Rows: the two kinematic links; per piecewise-
     constant jerk-level limit its 2m linear rows (α Δa − B h ≤ 0, α Δa + B h ≥ 0); at each
     check point (fraction-major) the rows of every limit of order ≤ 2; per other
     jerk-level limit its rows at the start, the end and the check points."""
-    segs = _segments(shapes)
-    z = ca.SX.sym("z", 5)
-    ak, ck, ak1, ck1, h = (z[i] for i in range(5))
-    q = ca.SX.sym("q", sum(w for _, w in segs))
-    par, off = {}, 0
-    for label, w in segs:
-        par[label] = q[off: off + w]
-        off += w
+    z, q, par = _symbols(shapes)
+    ak, ck, ak1, ck1 = (z[i] for i in range(4))
+    h = z[4] * par["h_scale"][0]
     da = ak1 - ak
     rows = [ck1 - ck - (ak + ak1) * h / 2,
             (ck + ck1) * h / 2 - da * h**2 / 12 - par["ds"][0]]
@@ -113,6 +109,18 @@ def _interval_function(shapes) -> ca.Function:
     return ca.Function("jerk_interval", [z, q], [ca.vertcat(*rows)])
 
 
+def _symbols(shapes):
+    """The interval block's z (5), q and q split by the labels of _segments."""
+    segs = _segments(shapes)
+    z = ca.SX.sym("z", 5)
+    q = ca.SX.sym("q", sum(w for _, w in segs))
+    par, off = {}, 0
+    for label, w in segs:
+        par[label] = q[off: off + w]
+        off += w
+    return z, q, par
+
+
 def _node_function(shapes) -> ca.Function:
     """Rows of one node, of z = (b_k, a_k, c_k) and q (the node coefficients of every
     acceleration-level limit): the cone c² − b and those limits' rows."""
@@ -128,7 +136,7 @@ def _node_function(shapes) -> ca.Function:
 
 
 class JerkNLP:
-    """The jerk NLP for N intervals and limits of the given shapes; x = (b, a, c, h), rows
+    """The jerk NLP for N intervals and limits of the given shapes; x = (b, a, c, η), rows
     and unknowns by name; ``data`` fills in the numbers."""
 
     def __init__(self, N: int, shapes: tuple):
@@ -159,9 +167,9 @@ class JerkNLP:
             rows[name] = n_int + (r1 + np.arange(m)[None, :]) * (N + 1) + kn[:, None]
             r1 += m
         params = R.Params()
-        z_h = ca.SX.sym("z", 5)
-        duration = ca.Function("jerk_interval_time",
-                               [z_h, ca.SX.sym("q", F_i.sparsity_in(1))], [z_h[4]])
+        z_h, q_h, par_h = _symbols(shapes)
+        duration = ca.Function("jerk_interval_time", [z_h, q_h],
+                               [z_h[4] * par_h["h_scale"][0]])
         interval = Block(
             fun=F_i, objective=duration,
             var=np.array([N + 1, 2 * N + 2, N + 2, 2 * N + 3, 3 * N + 3])[:, None] + kk,
@@ -176,7 +184,8 @@ class JerkNLP:
                                  expand=False)
 
     def split(self, x: np.ndarray):
-        """(b, a, c, h) from the stacked decision vector."""
+        """(b, a, c, h) from the stacked decision vector in its units (NLPData.physical of
+        a solution: the NLP's own unknowns are η = h / h̄)."""
         lay = self.nlp.x
         return tuple(x[lay[k]] for k in ("b", "a", "c", "h"))
 
@@ -192,6 +201,7 @@ class JerkNLP:
         factors = factors or {}
         ones = np.ones(N)
         ds = np.diff(grid)
+        h_bar = np.maximum(np.asarray(h0, dtype=float), H_FLOOR)  # the unknowns' scale
         s_check = np.clip(s_check, grid[:-1, None], grid[1:, None])
         third = any(lim.order == 3 for lim in limits)
         nodes = dyn.at(grid)
@@ -212,6 +222,8 @@ class JerkNLP:
         for label, w in _segments(self.shapes):
             if label == "ds":
                 Q.append(ds[:, None])
+            elif label == "h_scale":
+                Q.append(h_bar[:, None])
             elif label == "offsets":
                 Q.append(s_check - grid[:-1, None])
             elif label[0] in ("check", "slope", "check3"):
@@ -259,8 +271,10 @@ class JerkNLP:
         lb_a = np.full(N + 1, -inf)
         ub_a = np.full(N + 1, inf)
         lb_a[[0, -1]] = ub_a[[0, -1]] = 0.0
-        lbx = np.concatenate([np.zeros(N + 1), lb_a, np.zeros(N + 1), np.full(N, H_FLOOR)])
+        lbx = np.concatenate([np.zeros(N + 1), lb_a, np.zeros(N + 1), H_FLOOR / h_bar])
         ubx = np.concatenate([ub_b, ub_a, np.sqrt(ub_b), np.full(N, inf)])
         b0 = np.maximum(b0, 0.0)
-        x0 = np.clip(np.concatenate([b0, a0, np.sqrt(b0), h0]), lbx, ubx)
-        return NLPData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0)
+        x0 = np.clip(np.concatenate([b0, a0, np.sqrt(b0), h0 / h_bar]), lbx, ubx)
+        scale = np.concatenate([np.ones(3 * N + 3), h_bar])
+        return NLPData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0,
+                       x_scale=scale)

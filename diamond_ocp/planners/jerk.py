@@ -172,7 +172,7 @@ def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
     if not sol.status.ok and fallback:
         sol, more = solvers.solve(nlp.nlp, data, "jerk_fallback", max_iter)
         attempts += more
-    _, a, c, h = nlp.split(sol.x)
+    _, a, c, h = nlp.split(data.physical(sol.x))
     c = np.maximum(c, 0.0)
     c[[0, -1]] = 0.0
     a = a.copy()
