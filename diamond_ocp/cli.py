@@ -142,7 +142,7 @@ class _Version(argparse.Action):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m diamond_ocp",
                      description="Time-optimal pick-and-place trajectories for the Diamond robot. "
-                     "Reference: README.md (commands, config keys, output files).")
+                     "Reference: docs/reference.md (commands, config keys, output files).")
     parser.add_argument("--version", action=_Version, help="print the version of diamond_ocp, "
                         "its git commit, CasADi's and Ipopt's, and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -150,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Plan the time-optimal trajectory of a config and write "
                        "summary.json, trajectory.csv, joints.csv, joints.json, the figures "
                        "and, with --cycle or a cycle section, cycle.csv and cycle.png.")
-    p.add_argument("config", help="YAML config (keys: README.md, Config)")
+    p.add_argument("config", help="YAML config (keys: docs/reference.md, Config)")
     p.add_argument("--method", choices=METHODS, help="planner (default: the config's)")
     p.add_argument("--N", type=_grid_intervals, help="grid intervals (default: the config's)")
     p.add_argument("--out", help="output directory (default: out/<config stem>/)")
@@ -170,22 +170,22 @@ def build_parser() -> argparse.ArgumentParser:
                        "and the margins (path length, reach and singularity angles, gravity "
                        "torque), 2 for a bad config or a path outside the workspace, 1 when "
                        "the motors cannot hold the robot on the path.")
-    v.add_argument("config", help="YAML config (keys: README.md, Config)")
+    v.add_argument("config", help="YAML config (keys: docs/reference.md, Config)")
     c = sub.add_parser("compare", help="every method on one task: compare.png, compare.md, "
                        "compare.json",
                        description="Solve the task with every method (convex, jerk where "
                        "limits.jerk_max is set, phase_plane) and write one figure and one "
                        "table.")
-    c.add_argument("config", help="YAML config (keys: README.md, Config)")
+    c.add_argument("config", help="YAML config (keys: docs/reference.md, Config)")
     c.add_argument("--N", type=_grid_intervals, help="grid intervals (default: the config's)")
     c.add_argument("--out", help="output directory (default: out/<config stem>/compare/)")
     b = sub.add_parser("bench", help="compare planners and peers: time, accuracy, speed")
-    b.add_argument("config", help="YAML config (keys: README.md, Config)")
+    b.add_argument("config", help="YAML config (keys: docs/reference.md, Config)")
     b.add_argument("--out", help="output directory (default: out/<config stem>/bench/)")
     b.add_argument("--quick", action="store_true", help="reduced sweep (for tests)")
     w = sub.add_parser("sweep", help="solve a grid of tasks, results appended to a CSV "
                        "(resumable)")
-    w.add_argument("config", help="base YAML config (keys: README.md, Config)")
+    w.add_argument("config", help="base YAML config (keys: docs/reference.md, Config)")
     w.add_argument("sweep", help="YAML sweep: the keys to vary and their values")
     w.add_argument("--out", help="output directory (default: out/<config stem>/<sweep stem>/)")
     w.add_argument("--workers", type=_workers, help="local worker processes (default: all "

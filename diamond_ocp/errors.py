@@ -4,7 +4,10 @@
     ├── ConfigError        bad input: a config key, a value, a command-line argument (exit 2)
     ├── PathError          the path cannot be built or leaves the workspace (exit 2)
     ├── InfeasibleError    the task cannot be done within the limits (exit 1)
-    └── SolverError        the solver failed; carries the failed result (exit 1)
+    ├── SolverError        the solver failed, or the verified trajectory breaks a limit;
+    │                      carries the failed result (exit 1)
+    ├── SweepError         a sweep could not run its tasks (studies/executors.py, exit 1)
+    └── MissingMuJoCo      `simulate` without MuJoCo installed (simulate/_mujoco.py, exit 2)
 
 Every message names the key (or the point of the path) and the rule that was broken.
 """

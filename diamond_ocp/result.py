@@ -199,7 +199,8 @@ class Result:
         else:
             out.update({f"peak_{lim.summary}_ratio": None
                         for lim in every_limit(self.problem.limits)})
-        for key in ("error_estimate", "refinement_rounds", "backoff_rounds"):
+        for key in ("error_estimate", "refinement_rounds", "initial_N", "final_N",
+                    "backoff_rounds"):
             if key in self.info:
                 out[key] = self.info[key]
         out["path_length"] = self.dynamics.length

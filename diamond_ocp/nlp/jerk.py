@@ -30,7 +30,7 @@ Limits, from their canonical rows (limits.py):
 - speed level (the joint speeds): at the nodes as a bound on b, and at the check points
   like the acceleration level;
 - jerk level: a value constant on an interval (the path jerk) once per interval, linear:
-  −B h_k ≤ α Δa ≤ B h_k; any other (joint jerk, torque rate) at both ends of every
+  −B h_k ≤ α Δa ≤ B h_k, divided by B h̄_k (rows of order one); any other (joint jerk, torque rate) at both ends of every
   interval — with the coefficients of the interval's own segment, as f''' jumps at the
   segment joints — and at the check points, with s⃛ = Δa/h_k.
 """
@@ -84,8 +84,9 @@ def _interval_function(shapes) -> ca.Function:
         if sh.order == 3 and sh.piecewise_constant:
             lin = R.value(sh, par[("constant", sh.name)], 0.0, 0.0, da)
             B = par[("bound", sh.name)][0]
+            hs = par["h_scale"][0]   # in units of B h̄ (the jerk at its bound over h̄)
             for j in range(sh.m):
-                rows += [lin[j] - B * h, lin[j] + B * h]
+                rows += [lin[j] / (B * hs) - z[4], lin[j] / (B * hs) + z[4]]
     states = []
     for j, th in enumerate(CHECK_FRACTIONS):
         tau = th * h
