@@ -8,6 +8,8 @@ from the export rate.
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 from pathlib import Path
 
@@ -292,8 +294,15 @@ def plot_active_constraints(result: Result, columns=None):
     return fig
 
 
+# The figures a second process draws while this one draws the others (about half of the
+# drawing time each; the command line's plots took ~1.4 s of a ~2.7 s cold solve).
+FORKED = ("path.png", "path_derivatives.png", "limits.png")
+
+
 def save_all(result: Result, out_dir: Path) -> list[Path]:
-    """Write the figures of PLOT_FILES into out_dir."""
+    """Write the figures of PLOT_FILES into out_dir. Without pyplot loaded (the command
+    line) on a POSIX system, a forked child draws the FORKED figures meanwhile; if it
+    fails, they are drawn here (so that their errors are this process's)."""
     makers = {
         "path.png": plot_path,
         "phase_plane.png": plot_phase_plane,
@@ -302,7 +311,51 @@ def save_all(result: Result, out_dir: Path) -> list[Path]:
         "limits.png": plot_limits,
         "active_constraints.png": plot_active_constraints,
     }
-    return [save_figure(makers[name](result), Path(out_dir) / name) for name in PLOT_FILES]
+
+    def save(name):
+        return save_figure(makers[name](result), Path(out_dir) / name)
+
+    result.dense()  # computed once, before the fork: both processes draw from it
+    child = _fork_drawing(lambda: [save(n) for n in FORKED])
+    mine = [n for n in PLOT_FILES if child is None or n not in FORKED]
+    try:
+        written = {n: save(n) for n in mine}
+    except BaseException:  # the child stops too, before the caller removes the files
+        if child is not None:
+            os.kill(child, signal.SIGTERM)
+            os.waitpid(child, 0)
+        raise
+    if child is not None:
+        _, status = os.waitpid(child, 0)
+        for n in FORKED:
+            written[n] = (Path(out_dir) / n if status == 0 and (Path(out_dir) / n).exists()
+                          else save(n))
+    return [written[n] for n in PLOT_FILES]
+
+
+def _fork_drawing(draw):
+    """The pid of a child process that runs draw() and exits (0 on success), or None where
+    no child is used: pyplot loaded (a notebook or session: its GUI state is not forked),
+    no fork, or the fork failed."""
+    if "matplotlib.pyplot" in sys.modules or not hasattr(os, "fork"):
+        return None
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401 (loaded once,
+    from matplotlib.figure import Figure  # noqa: F401             shared with the child)
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        pid = os.fork()
+    except OSError:
+        return None
+    if pid == 0:  # the child: draw, then leave without running the parent's exit code
+        code = 1
+        try:
+            draw()
+            code = 0
+        finally:
+            os._exit(code)
+    return pid
 
 
 def _plain_log_ticks(axis, values) -> None:

@@ -114,7 +114,12 @@ class Result:
                              per, extra)
 
     def dense(self) -> dict[str, np.ndarray]:
-        """The columns at the verification's times (sorted): what the plots draw."""
+        """The columns at the verification's times (sorted): what the plots draw (computed
+        once; the arrays are shared, not to be modified)."""
+        return self._dense
+
+    @cached_property
+    def _dense(self) -> dict[str, np.ndarray]:
         return self.sample_at(np.unique(self.verification.t))
 
     @cached_property

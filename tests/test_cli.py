@@ -94,3 +94,29 @@ def test_unreachable_point_exit_2(tmp_path, capsys):
     assert main(["solve", str(cfg), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "out of reach of chain 1" in err and "s = 0.0000 m" in err
+
+
+def test_figures_drawn_by_a_failed_child_are_drawn_again(tmp_path, monkeypatch):
+    """The command line draws plots.FORKED in a forked child; where the child fails, the
+    parent draws them itself: every figure is written either way."""
+    import os
+
+    from diamond_ocp import load_config, plots
+    from diamond_ocp.io import write_outputs
+    from diamond_ocp.plan import solve
+
+    parent = os.getpid()
+    real = plots.save_figure
+
+    def failing_in_the_child(fig, path):
+        if os.getpid() != parent:
+            raise RuntimeError("child failure")
+        return real(fig, path)
+
+    monkeypatch.setattr(plots, "save_figure", failing_in_the_child)
+    monkeypatch.delitem(sys.modules, "matplotlib.pyplot", raising=False)
+    r = solve(load_config(BATTERY).replace(solver={"tol": None}), "convex", 40)
+    written = write_outputs(r, tmp_path)
+    for name in plots.PLOT_FILES:
+        assert (tmp_path / name).stat().st_size > 1000, name
+    assert {p.name for p in written} >= set(plots.PLOT_FILES)
