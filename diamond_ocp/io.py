@@ -46,22 +46,33 @@ def file_mode() -> int:
     return 0o666 & ~_umask()
 
 
-def atomic_write(path: Path, write, binary: bool = False) -> Path:
-    """Write a file by ``write(fh)`` to a temporary name beside it, then rename it."""
+def atomic_file(path: Path, write, suffix: str = ".tmp") -> Path:
+    """Write a file by ``write(tmp_path)`` to a temporary name beside it (ending in
+    ``suffix``), give it the mode the umask gives and rename it; nothing is left on
+    failure."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=suffix, dir=path.parent)
+    os.close(fd)
     try:
-        mode = "wb" if binary else "w"
-        kw = {} if binary else {"encoding": "utf-8", "newline": "\n"}
-        with os.fdopen(fd, mode, **kw) as fh:
-            write(fh)
-        os.chmod(tmp, file_mode())
+        write(tmp)
+        os.chmod(tmp, file_mode())  # mkstemp's 0600 → the usual mode of a new file
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
     return path
+
+
+def atomic_write(path: Path, write, binary: bool = False) -> Path:
+    """Write a file by ``write(fh)`` (an open text or binary file) atomically."""
+    mode = "wb" if binary else "w"
+    kw = {} if binary else {"encoding": "utf-8", "newline": "\n"}
+
+    def to(tmp):
+        with open(tmp, mode, **kw) as fh:
+            write(fh)
+    return atomic_file(path, to)
 
 
 def write_json(path: Path, data: dict) -> Path:

@@ -13,10 +13,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ..io import atomic_file
 
 FPS = 20                 # frames per second of the animation
 DURATION = 3.0           # s, length of the animation (the move in slow motion)
@@ -24,24 +25,7 @@ DURATION = 3.0           # s, length of the animation (the move in slow motion)
 
 def _atomic(path: Path, write) -> Path:
     """Call write(tmp_path), then rename tmp_path to path; nothing is left on failure."""
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=path.suffix,
-                               dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 → the usual mode of a new file
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
+    return atomic_file(path, write, suffix=path.suffix)
 
 
 def _jsonable(x):
