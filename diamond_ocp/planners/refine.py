@@ -217,8 +217,9 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
     """Solve to the tolerance: solve_on(grid, role) -> Result for any grid, role "main"
     (the configured grid: its failures are the solve's), "estimate" (the coarse solve,
     which only feeds the estimate: it may be a looser one) or "refine" (a refined grid);
-    returns the final Result and the Refinement. A failed estimate or refinement solve
-    ends the refinement with the last result (and says so). n_base: the configured N (the
+    returns the final Result and the Refinement. Where the coarse solve fails, the estimate
+    comes from the grid and its bisection instead; a failed refinement solve ends the
+    refinement with the last result (and says so). n_base: the configured N (the
     bucket size); keep: path parameters that stay nodes of the coarse grid (joints).
 
     Each round cuts the intervals into the pieces ``subdivision`` predicts from their
@@ -229,10 +230,19 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
     r = solve_on(grid, "main")
     try:
         r_c = solve_on(coarse, "estimate")
-    except (InfeasibleError, SolverError) as exc:
-        return r, Refinement(None, len(grid) - 1, 0, None,
-                             f"the coarse solve of the estimate failed: {exc}")
-    local = _local_from(r_c.profile, r.profile, coarse, grid)
+        local = _local_from(r_c.profile, r.profile, coarse, grid)
+    except (InfeasibleError, SolverError):
+        # G/2 too coarse to solve (the jerk NLP on ~5 intervals): the estimate from G and
+        # the grid with every interval of G bisected (2G) instead, going on from 2G
+        fine = bisect(grid, np.arange(len(grid) - 1))
+        try:
+            r_f = solve_on(fine, "refine")
+        except (InfeasibleError, SolverError) as exc:
+            return r, Refinement(None, len(grid) - 1, 0, None,
+                                 f"the coarse solve of the estimate and the solve on the "
+                                 f"bisected grid failed: {exc}")
+        local = _local_from(r.profile, r_f.profile, grid, fine)
+        grid, r = fine, r_f
     rounds = 0
     step = max(1, n_base // BUCKETS)
     last, stalls = np.inf, 0
