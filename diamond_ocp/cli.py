@@ -70,10 +70,15 @@ PROGRESS_TTY_EVERY = 0.5  # s between updates of the progress line on a terminal
 class _Progress:
     """The elapsed time of a long solve on stderr, from a timer thread: nothing before
     PROGRESS_DELAY; then a line every PROGRESS_EVERY, or on a terminal one line updated in
-    place and erased at the end. ``label`` may change while it runs."""
+    place and erased at the end, with the NLP solve under way, its iteration and objective
+    (``observe``, the Solvers' observer). ``label`` may change while it runs."""
+
+    _NLP = {"convex": "convex NLP", "convex_start": "convex start", "jerk": "jerk NLP",
+            "jerk_fallback": "jerk NLP"}
 
     def __init__(self, label: str, stream=None):
         self.label = label
+        self.state = None   # (solver, option set, intervals, iteration, objective)
         self.stream = stream if stream is not None else sys.stderr
         self._stop = threading.Event()
         self._shown = 0
@@ -88,7 +93,7 @@ class _Progress:
         if self._stop.wait(PROGRESS_DELAY):
             return
         while True:
-            text = f"{self.label}: {time.perf_counter() - self.t0:.0f} s elapsed"
+            text = f"{self.label}: {time.perf_counter() - self.t0:.0f} s elapsed{self._doing()}"
             try:
                 if self._tty:
                     self.stream.write("\r" + text.ljust(self._shown))
@@ -100,6 +105,18 @@ class _Progress:
                 return
             if self._stop.wait(PROGRESS_TTY_EVERY if self._tty else PROGRESS_EVERY):
                 return
+
+    def observe(self, solver, option_set, n, iteration, objective) -> None:
+        self.state = (solver, option_set, n, iteration, objective)
+
+    def _doing(self) -> str:
+        if self.state is None:
+            return ""
+        solver, option_set, n, it, f = self.state
+        what = f", {self._NLP.get(option_set, option_set)} on {n} intervals ({solver}"
+        if it < 0:
+            return what + ")"
+        return what + f", iteration {it}, objective {f:.6g} s)"
 
     def start(self) -> "_Progress":
         self._thread.start()
@@ -124,6 +141,19 @@ def progress(label: str):
         yield p
     finally:
         p.stop()
+
+
+@contextmanager
+def observing(problem, bar):
+    """The shared planner's NLP solves reported to the progress ``bar`` during the block."""
+    from .plan import shared_planner
+
+    solvers = shared_planner(problem.solver.nlp_solver).solvers
+    solvers.observer = bar.observe
+    try:
+        yield
+    finally:
+        solvers.observer = None
 
 
 class _Version(argparse.Action):
@@ -272,7 +302,7 @@ def cmd_solve(args) -> int:
         config = config_record(args.config)  # the bytes just read, hashed
         _check_method_argument(args.method, problem)
         method = args.method or problem.solver.method
-        with progress(f"solving ({method})") as bar:
+        with progress(f"solving ({method})") as bar, observing(problem, bar):
             result = solve(problem, method=args.method, N=args.N)
             cycle = None
             if args.cycle or problem.cycle is not None:

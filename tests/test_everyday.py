@@ -556,3 +556,28 @@ def test_progress_on_a_terminal_is_one_line_erased_at_the_end(monkeypatch):
     quiet = Terminal()
     cli._Progress("fast", stream=quiet).start().stop()
     assert quiet.getvalue() == ""
+
+
+def test_progress_names_the_nlp_its_iteration_and_objective(tmp_path, capsys, monkeypatch,
+                                                            quick):
+    """A long solve's progress line says which NLP runs, on how many intervals, with which
+    solver, at which iteration and objective (the fast solver's iterations slowed down)."""
+    import time
+
+    from diamond_ocp.nlp import fast as F
+
+    real = F._Run.step
+
+    def slow_step(self, *args, **kwargs):
+        time.sleep(0.01)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(F._Run, "step", slow_step)
+    monkeypatch.setattr(cli, "PROGRESS_DELAY", 0.05)
+    monkeypatch.setattr(cli, "PROGRESS_EVERY", 0.05)
+    assert main(["solve", str(quick), "--no-plots", "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert re.search(r"solving \(convex\): \d+ s elapsed, convex (NLP|start) on \d+ "
+                     r"intervals \(fast, iteration \d+, objective [0-9.e+-]+ s\)", err), err
+    # the observer is detached after the solve
+    assert plan.shared_planner().solvers.observer is None

@@ -147,7 +147,7 @@ def test_newton_steps_solve_ipopts_linearised_kkt(battery):
 
 
 def test_a_failing_fast_solve_falls_back_to_ipopt_and_says_so(battery, monkeypatch):
-    def fail(self, nlp, data, option_set="convex", max_iter=3000, warm=None):
+    def fail(self, nlp, data, option_set="convex", max_iter=3000, warm=None, observer=None):
         return F.Solution(status=Status.FAILED, x=data.x0, f=np.nan, iterations=7,
                           message="forced failure", solver="fast")
 
@@ -170,7 +170,7 @@ def test_gravity_infeasible_is_infeasible_error(battery):
 def test_an_infeasible_nlp_is_infeasible_error_not_a_crash(battery, monkeypatch):
     """Where the fast solver fails and Ipopt finds the problem infeasible, the planner
     raises InfeasibleError (Ipopt's verdict), never a crash."""
-    def fail(self, nlp, data, option_set="convex", max_iter=3000, warm=None):
+    def fail(self, nlp, data, option_set="convex", max_iter=3000, warm=None, observer=None):
         return F.Solution(status=Status.FAILED, x=data.x0, f=np.nan, iterations=1,
                           message="forced failure", solver="fast")
 

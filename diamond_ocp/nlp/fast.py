@@ -304,7 +304,9 @@ class FastSolver:
         return self._kkts[key]
 
     def solve(self, nlp, data, option_set: str = "convex", max_iter: int = 3000,
-              warm: Solution | None = None) -> Solution:
+              warm: Solution | None = None, observer=None) -> Solution:
+        """Solve; observer: None or observer(iteration, objective), called every
+        iteration."""
         t0 = time.perf_counter()
         mode = MODES[option_set]
         blocks = self._structure(nlp)
@@ -320,7 +322,7 @@ class FastSolver:
         ev = _Eval(blocks, data.p, self.band)
         try:
             with np.errstate(all="ignore"):
-                out = _Run(self, kkt, ev, data, mode, max_iter).run()
+                out = _Run(self, kkt, ev, data, mode, max_iter, observer).run()
         except _Failure as exc:
             out = (Status.FAILED, exc.x, float("nan"), exc.iterations, str(exc), None)
         status, x, f, iters, message, lam = out
@@ -343,8 +345,9 @@ class _Run:
     sgn (v[idx] − bnd) > 0 and its multiplier w[k] ≥ 0. The state lives in arrays that a C
     workspace (kernel.py) points to; they are updated in place."""
 
-    def __init__(self, solver, kkt, ev, data, mode, max_iter):
+    def __init__(self, solver, kkt, ev, data, mode, max_iter, observer=None):
         self.kkt, self.ev, self.mode, self.max_iter = kkt, ev, mode, max_iter
+        self.observer = observer
         self.band = solver.band
         self.C = K.library()
         n_x, n_g = ev.n_x, ev.n_g
@@ -605,6 +608,8 @@ class _Run:
             state["it"] = self.it = it
             if not (np.isfinite(self.f) and np.all(np.isfinite(a["g"]))):
                 raise _Failure("the functions returned NaN or inf", a["v"][:self.n_x], it)
+            if self.observer is not None:
+                self.observer(it, float(self.f) / self.ev.d_f)
             E0 = self.errors(0.0)[0]
             if E0 <= tol:
                 return self._done(Status.OPTIMAL, it, "Solve_Succeeded")

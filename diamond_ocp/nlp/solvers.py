@@ -15,11 +15,15 @@ class Solvers:
     """Transcriptions built once per (N, limit shapes) and the solvers that run them.
 
     nlp_solver: "fast" (the structure-exploiting solver, falling back to Ipopt wherever it
-    does not converge) or "ipopt"."""
+    does not converge) or "ipopt". observer: None, or a callable told of every solve and of
+    the fast solver's iterations, observer(solver, option_set, n_intervals, iteration,
+    objective) (iteration -1 and objective None at the start of a solve; the command line's
+    progress line)."""
 
     def __init__(self, nlp_solver: str = "fast", ipopt: IpoptSolver | None = None,
                  fast=None):
         self.nlp_solver = nlp_solver
+        self.observer = None
         self.ipopt = ipopt or IpoptSolver()
         self._fast = fast
         self._nlps: dict = {}
@@ -49,11 +53,19 @@ class Solvers:
         Ipopt with the same option set, unless fallback is False (a solve that only
         refines a result already found)."""
         attempts = []
+        n = len(data.grid) - 1
+        watch = self.observer
         if self.nlp_solver == "fast":
-            sol = self.fast.solve(nlp, data, option_set, max_iter, warm)
+            if watch is not None:
+                watch("fast", option_set, n, -1, None)
+            sol = self.fast.solve(nlp, data, option_set, max_iter, warm,
+                                  observer=None if watch is None else
+                                  (lambda it, f: watch("fast", option_set, n, it, f)))
             attempts.append((sol.solver, sol.message, sol.iterations))
             if sol.status.ok or not fallback:
                 return sol, attempts
+        if watch is not None:
+            watch("ipopt", option_set, n, -1, None)
         sol = self.ipopt.solve(nlp, data, option_set, max_iter, warm)
         attempts.append((sol.solver, sol.message, sol.iterations))
         return sol, attempts
