@@ -1,4 +1,4 @@
-"""The benchmark (issue 16): `bench --quick` writes its files with every section and every
+"""The benchmark: `bench --quick` writes its files with every section and every
 target, each target judged by its own numbers. Timings are never compared with limits here."""
 
 import json

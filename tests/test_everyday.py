@@ -1,4 +1,4 @@
-"""Everyday use (issue 15): controller-ready files, provenance, validate, compare, progress,
+"""Everyday use: controller-ready files, provenance, validate, compare, progress,
 and the defects of daily use (binary configs, bad --out, stale files, umask, Ctrl-C)."""
 
 import datetime

@@ -1,4 +1,4 @@
-"""The notebooks run top to bottom in a fresh kernel and show their figures (issue 6)."""
+"""The notebooks run top to bottom in a fresh kernel and show their figures."""
 
 import json
 

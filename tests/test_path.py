@@ -1,4 +1,4 @@
-"""The five-segment path (paper Section 4, SPEC §3)."""
+"""The five-segment path (paper Section 4; docs/reference.md, "The path")."""
 
 import numpy as np
 import pytest

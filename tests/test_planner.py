@@ -1,4 +1,4 @@
-"""Planner acceptance (issue 2): optimum against an independent reference, limits on the
+"""Planner acceptance: optimum against an independent reference, limits on the
 1 kHz resampled trajectory, torques recomputed from the CSV, rest-to-rest, convergence."""
 
 import numpy as np
@@ -9,7 +9,7 @@ from diamond_ocp.plan import solve
 
 from .conftest import variants
 
-# Tolerances of the acceptance criteria (issue 2)
+# Tolerances of the acceptance criteria
 T_REF_TOL = 2e-3       # convex T within 0.2 % of the independent (phase-plane) optimum
 LIMIT_TOL = 5e-3       # |tau|, |qd| within 0.5 % of their limits at every CSV row
 TAU_RECOMPUTE_TOL = 5e-3  # CSV torque vs model torque from x, y, v, a: 0.5 % of tau_max

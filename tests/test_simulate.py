@@ -1,4 +1,4 @@
-"""MuJoCo replay of planned trajectories (issue 14): the model, tracking, mismatch, the CLI."""
+"""MuJoCo replay of planned trajectories: the model, tracking, mismatch, the CLI."""
 
 import argparse
 import json

@@ -1,4 +1,4 @@
-"""Sweeps (issue 8): the same rows whichever executor runs them, resume after an
+"""Sweeps: the same rows whichever executor runs them, resume after an
 interruption or a killed worker, failed tasks as rows, clear errors for a bad sweep file."""
 
 from __future__ import annotations

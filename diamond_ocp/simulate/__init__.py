@@ -1,4 +1,4 @@
-"""Replay a planned trajectory in MuJoCo before it goes to the robot (issue 14).
+"""Replay a planned trajectory in MuJoCo before it goes to the robot.
 
     from diamond_ocp import load_config, solve
     from diamond_ocp import simulate as sim

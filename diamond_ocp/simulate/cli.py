@@ -1,4 +1,4 @@
-"""The ``simulate`` subcommand (issue 14).
+"""The ``simulate`` subcommand.
 
     python -m diamond_ocp simulate CONFIG [--method M | --from OUT_DIR] [--rate HZ]
         [--hold zoh|linear] [--kp KP --kd KD | --bandwidth HZ] [--payload-error FRACTION]

@@ -1,4 +1,4 @@
-"""The Diamond as a MuJoCo model: MJCF text, plan states, inverse dynamics (issue 14).
+"""The Diamond as a MuJoCo model: MJCF text, plan states, inverse dynamics.
 
 Plane x–y of MuJoCo's world frame is the robot's plane (x right, y up), every hinge turns
 about z and gravity is (0, −g, 0), so MuJoCo's coordinates are the project's. The model is a

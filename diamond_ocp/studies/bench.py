@@ -486,7 +486,7 @@ def _value(section: dict | None, key: str):
 
 
 def targets(rep: dict) -> list[dict]:
-    """Every target of issue 16 against what was measured."""
+    """Every planning-speed target against what was measured."""
     N = rep["N"]
     rows = {r["key"]: r for r in rep["new_task"]}
     conv, conv_rep = rows.get("convex_new/fast"), rows.get("convex_repeat/fast")
