@@ -72,23 +72,31 @@ def test_every_peak_that_has_a_limit_is_printed(tmp_path, capsys):
         assert f"/{key}" in text, key
 
 
-def _full_jerk_sign_changes(result) -> int:
-    """Sign changes of s⃛ at 1 kHz among the samples where |s⃛| > jerk_max / 2."""
-    J = result.problem.limits.jerk_max
-    j = result.sample()["sddd"] / J
-    big = np.sign(j[np.abs(j) > 0.5])
-    return int(np.sum(big[1:] != big[:-1]))
+def _sign_changes_on_speed_arcs(result) -> int:
+    """Sign changes of s⃛ at 1 kHz among the samples where |s⃛| > jerk_max / 2, counted on
+    each arc where a joint-speed limit is active (|q̇_i| > 0.99 qd_max) and summed."""
+    J, qd_max = result.problem.limits.jerk_max, result.problem.limits.qd_max
+    d = result.sample()
+    j = d["sddd"] / J
+    on = np.maximum(np.abs(d["qd1"]), np.abs(d["qd2"])) / qd_max > 0.99
+    edges = np.flatnonzero(np.diff(np.r_[0, on.astype(int), 0]))
+    count = 0
+    for a, b in zip(edges[::2], edges[1::2]):
+        big = np.sign(j[a:b][np.abs(j[a:b]) > 0.5])
+        count += int(np.sum(big[1:] != big[:-1]))
+    return count
 
 
 @pytest.mark.parametrize("name, J, most", [
-    # measured with the default settings: 14 and 8 (before the speed-level limits were
-    # imposed inside the intervals: 150 and 30 on the configured grid)
-    ("velocity_bound", 3000.0, 16), ("battery", 1e4, 10)])
+    # measured with the default settings: 4 and 0; without the jerk regularisation
+    # (nlp/jerk.py, SMOOTHING = 0) 8 and 2, and before the speed-level limits were imposed
+    # inside the intervals ~150 and ~30 over the whole motion
+    ("velocity_bound", 3000.0, 5), ("battery", 1e4, 1)])
 def test_jerk_solutions_do_not_chatter(battery, name, J, most):
-    """Where the joint-speed limit is active the jerk-limited optimum is not unique (a
-    singular arc) and a transcription that checks the speed only at the nodes let s⃛
-    alternate between ±jerk_max there; the count of full-jerk sign changes stays near the
-    profile's switches."""
+    """Where the joint-speed limit is active in a corner, jerk-limited solutions of nearly
+    the same T alternate s⃛ between ±jerk_max (a torque ripple); a transcription that
+    checked the speed only at the nodes did so everywhere on the arc, and the jerk
+    regularisation picks the smooth one among the rest."""
     problem = kinds(battery)[name].replace(limits={"jerk_max": J})
     r = solve(problem, "jerk")
-    assert _full_jerk_sign_changes(r) <= most
+    assert _sign_changes_on_speed_arcs(r) <= most
