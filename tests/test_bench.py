@@ -14,7 +14,7 @@ TARGET_KEYS = {
     "convex_vs_toppra", "convex_new", "convex_repeat", "jerk_vs_toppra", "jerk_new_stretch",
     "time_to_accuracy", "sweep_convex", "sweep_jerk", "cold_start",
     "first_run_says_compiling", "exponent_convex", "exponent_jerk", "memory_jerk",
-    "convex_new_moonshot",
+    "convex_new_moonshot", "refinement_cost_convex", "refinement_cost_jerk",
 }
 RULES = {"<=": lambda v, lim: v <= lim, "<": lambda v, lim: v < lim,
          ">=": lambda v, lim: v >= lim, "==": lambda v, lim: v == lim}

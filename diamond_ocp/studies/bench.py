@@ -505,6 +505,17 @@ def targets(rep: dict) -> list[dict]:
         target("jerk_new_stretch", f"jerk new task at N = {N}", j, 0.020, "s",
                kind="stretch", reason=no_jerk),
     ]
+    for method, row in (("convex", conv), ("jerk", jerk)):
+        fixed = rows.get(f"{method}_new_fixed_grid/fast")
+        f = _value(fixed, "median")
+        cost = None if row is None or f is None else row["median"] / f
+        out.append(target(
+            f"refinement_cost_{method}", f"{method} new task to solver.tol, in single "
+            f"N = {N} solves (the refinement's cost)", cost, 3.0, "×",
+            reason=("solver.tol is null: no refinement" if rep["solver"]["tol"] is None
+                    else (method == "jerk" and no_jerk) or "not measured"),
+            note="" if row is None or row.get("final_N") is None
+            else f"final N {row['final_N']}"))
     tta = rep["time_to_accuracy"]
     cv, tc = tta["convex"], tta["toppra_collocation"]
     note = ""
