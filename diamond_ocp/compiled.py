@@ -65,8 +65,8 @@ _temp_dir: tuple[int, Path] | None = None
 _fallback_warned = False
 
 
-def _flags() -> list[str]:
-    return [*OPT_FLAGS, *BASE_FLAGS, *LINK_FLAGS]
+def _flags(opt: list[str] | None = None) -> list[str]:
+    return [*(OPT_FLAGS if opt is None else opt), *BASE_FLAGS, *LINK_FLAGS]
 
 
 def _candidates() -> list[str]:
@@ -77,9 +77,11 @@ def _candidates() -> list[str]:
     return [c for c in ("cc", "gcc", "clang") if shutil.which(c)]
 
 
-def _run_compiler(cc: str, source: Path, target: Path, timeout: float) -> str | None:
-    """Compile source (C) into the shared library target; None on success, else why not."""
-    cmd = [*shlex.split(cc), *_flags(), "-o", str(target), str(source), *LIBS]
+def _run_compiler(cc: str, source: Path, target: Path, timeout: float,
+                  opt: list[str] | None = None) -> str | None:
+    """Compile source (C) into the shared library target; None on success, else why not.
+    opt: the optimisation flags (default OPT_FLAGS)."""
+    cmd = [*shlex.split(cc), *_flags(opt), "-o", str(target), str(source), *LIBS]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except (OSError, subprocess.SubprocessError) as exc:
@@ -464,9 +466,9 @@ class ColumnFunction:
         return self._flat
 
 
-def _source_hash(source: str, cc: str) -> str:
+def _source_hash(source: str, cc: str, opt: list[str] | None = None) -> str:
     h = hashlib.sha256()
-    for part in (source, cc, " ".join([*_flags(), *LIBS]), ca.__version__,
+    for part in (source, cc, " ".join([*_flags(opt), *LIBS]), ca.__version__,
                  sys.platform, platform.machine()):
         h.update(part.encode())
         h.update(b"\0")
@@ -483,6 +485,7 @@ class CompiledLibrary:
     extra_c: C code appended to the generated file (it may use casadi_real, casadi_int and
     the generated functions); its functions are reached with symbol().
     verbose: print one line to stderr when compiling.
+    opt_flags: the optimisation flags of this library (default OPT_FLAGS).
 
     The file is <cache_dir>/<name>-<hash16>.so, hash16 the start of the SHA-256 of the C
     source, the compiler command and flags, the CasADi version and the platform. If it
@@ -499,10 +502,11 @@ class CompiledLibrary:
     """
 
     def __init__(self, name: str, functions: list[ca.Function], extra_c: str = "",
-                 verbose: bool = True):
+                 verbose: bool = True, opt_flags: list[str] | None = None):
         if not _IDENT.match(name):
             raise ValueError(f"library name {name!r} is not a C identifier")
         self.name = name
+        self.opt_flags = None if opt_flags is None else list(opt_flags)
         self.functions: dict[str, ca.Function] = {}
         for f in functions:
             fname = f.name()
@@ -576,7 +580,7 @@ class CompiledLibrary:
         return "".join(parts)
 
     def _file(self, d: Path, cc: str) -> Path:
-        return d / f"{self.name}-{_source_hash(self.source, cc)}{_SO}"
+        return d / f"{self.name}-{_source_hash(self.source, cc, self.opt_flags)}{_SO}"
 
     def _try_load(self, path: Path) -> bool:
         try:
@@ -618,7 +622,8 @@ class CompiledLibrary:
             build = Path(tempfile.mkdtemp(dir=d, prefix=f".build-{path.stem}-"))
             src = build / f"{self.name}.c"
             src.write_text(self.source)
-            problem = _run_compiler(cc, src, build / path.name, COMPILE_TIMEOUT)
+            problem = _run_compiler(cc, src, build / path.name, COMPILE_TIMEOUT,
+                                    self.opt_flags)
             if problem is not None:
                 self.reason = f"compiling {self.name} failed: {problem}"
                 return

@@ -157,9 +157,58 @@ class _KKT:
                     np.where(keep, hi_ * w + (hi_ - lo_), self.dump).astype(np.int64)))
             self.flat.append(flats)
         free = ~fixed
+        self._plans = None
         self.diag_free = self.pos_x[free] * w
         self.diag_fixed = self.pos_x[fixed] * w
         self.diag_e = self.pos_e[rows_e] * w
+
+    def plans(self, blocks: _Blocks) -> dict:
+        """The kernel's gather plans (kernel.py, WS) and the layout of its value buffer: per
+        block H (ncopy nnzH), J (ncopy nnzJ) and the J_Iᵀ D J_I pair products P (ncopy
+        npair), one after the other. For each target of a scatter-add of the kernel (a band
+        entry of K, an unknown of Jᵀy, a row of J u), the buffer indices of its terms in the
+        scatter's order (a stable sort by target), so that the gathered sums are the same
+        additions in the same order."""
+        if self._plans is not None:
+            return self._plans
+        layout, off = [], 0
+        k_tgt, k_src, j_src, j_row, j_var = [], [], [], [], []
+        for it, (fh, fp, fe) in zip(blocks.items, self.flat):
+            nc = it["row"].shape[0]
+            sizes = {"H": fh.size, "J": it["J_row"].size, "P": fp.size}
+            starts = {}
+            for name in ("H", "J", "P"):
+                starts[name] = off
+                off += sizes[name]
+            layout.append(starts)
+            # the order of ws_prepare's scatters: H, then J_E, then the pairs, block by block
+            k_tgt += [fh.ravel(), fe.ravel(), fp.ravel()]
+            k_src += [starts[n] + np.arange(sizes[n]) for n in ("H", "J", "P")]
+            j_src.append(starts["J"] + np.arange(sizes["J"]))
+            j_row.append(it["J_row"].ravel())
+            j_var.append(it["J_var"].ravel())
+            assert it["J_row"].shape[0] == nc
+        size = self.dump
+
+        def plan(tgt, n, *attached):
+            keep = tgt < n
+            tgt = tgt[keep]
+            order = np.argsort(tgt, kind="stable")
+            ptr = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(tgt, minlength=n), out=ptr[1:])
+            return [ptr] + [np.ascontiguousarray(a[keep][order], dtype=np.int64)
+                            for a in attached]
+
+        k_tgt, k_src = np.concatenate(k_tgt), np.concatenate(k_src)
+        j_src, j_row, j_var = (np.concatenate(a) for a in (j_src, j_row, j_var))
+        n_x, n_g = blocks.nlp.n_x, blocks.nlp.n_g
+        kg_ptr, kg_src = plan(k_tgt, size, k_src)
+        xg_ptr, xg_src, xg_row = plan(j_var, n_x, j_src, j_row)
+        rg_ptr, rg_src, rg_col = plan(j_row, n_g, j_src, j_var)
+        self._plans = {"layout": layout, "buf_size": off, "kg_ptr": kg_ptr, "kg_src": kg_src,
+                       "xg_ptr": xg_ptr, "xg_src": xg_src, "xg_row": xg_row,
+                       "rg_ptr": rg_ptr, "rg_src": rg_src, "rg_col": rg_col}
+        return self._plans
 
     def assemble(self, band, items, H, J, D_rows, sig_free, delta_w, delta_c) -> np.ndarray:
         """The band matrix (n, m+1): block Hessians H, J_Iᵀ D J_I from the Jacobian values J
@@ -388,8 +437,14 @@ class _Run:
         def address(colfun):
             return None if colfun is None else ctypes.cast(colfun._cfun, ctypes.c_void_p).value
 
-        for it, q, d_blk, dJ, (fh, fp, fe) in zip(ev.blocks.items, ev.q, ev._d_blk, ev._dJ,
-                                                 kkt.flat):
+        plans = kkt.plans(ev.blocks)
+        self.buf = z(plans["buf_size"])
+
+        def view(start, shape):
+            return self.buf[start:start + shape[0] * shape[1]].reshape(shape)
+
+        for it, q, d_blk, dJ, (fh, fp, fe), lay in zip(ev.blocks.items, ev.q, ev._d_blk,
+                                                       ev._dJ, kkt.flat, plans["layout"]):
             nc, R = it["row"].shape
             nz = it["var"].shape[1]
             ng = it["G_var"].shape[1] if it["fo"] is not None else 0
@@ -398,7 +453,8 @@ class _Run:
                 "npair": len(it["pair_p"]), "J_row": it["J_row"], "J_var": it["J_var"],
                 "row": it["row"], "flatH": fh, "flatE": fe, "flatP": fp, "pp": it["pair_p"],
                 "pq": it["pair_q"], "pr": it["pair_r"],
-                "J": z((nc, it["J_row"].shape[1])), "H": z((nc, fh.shape[1])),
+                "J": view(lay["J"], (nc, it["J_row"].shape[1])),
+                "H": view(lay["H"], (nc, fh.shape[1])), "P": view(lay["P"], (nc, fp.shape[1])),
                 "Drow": z((nc, R)), "fj": address(it["fj"]), "fo": address(it["fo"]),
                 "fh": address(it["fh"]), "nz": nz, "nq": q.shape[1], "ngrad": ng,
                 "var": it["var"], "G_var": it["G_var"] if ng else None, "q": q,
@@ -412,7 +468,8 @@ class _Run:
         arrays = dict(self.a, idx=self.idx, sgn=self.sgn, bnd=self.bnd, pos_x=kkt.pos_x,
                       pos_e=np.where(kkt.pos_e >= 0, kkt.pos_e, 0), free_idx=np.flatnonzero(self.free),
                       diag_free=kkt.diag_free, diag_fixed=kkt.diag_fixed, diag_e=kkt.diag_e,
-                      eq=kkt.eq, ineq=kkt.ineq, fixed=fixed)
+                      eq=kkt.eq, ineq=kkt.ineq, fixed=fixed, buf=self.buf,
+                      **{k: v for k, v in plans.items() if k not in ("layout", "buf_size")})
         self._keep = K.fill(self.ws, arrays, self.blocks, sizes, PIVOT_REL, REFINE_STEPS,
                             REFINE_TOL, SLACK_MOVE)
         self.ws.d_f = ev.d_f
@@ -657,6 +714,14 @@ class _Run:
                 a["y"] * ev.d_g / ev.d_f)
 
     def _mehrotra(self, state):
+        """Predictor-corrector step (Mehrotra 1992) with one factorisation: the formulas of
+        _mehrotra_numpy in one C call (kernel.py, ws_mehrotra), to the bit."""
+        self.factor_with_inertia(state)
+        self.C["ws_mehrotra"](ctypes.byref(self.ws), TAU_MIN, TAU_MAX, ctypes.byref(self._ap),
+                              ctypes.byref(self._ad))
+        return self.last_direction(), self._ap.value, self._ad.value
+
+    def _mehrotra_numpy(self, state):
         """Predictor-corrector step (Mehrotra 1992) with one factorisation."""
         a = self.a
         comp = a["w"] * a["gap"]

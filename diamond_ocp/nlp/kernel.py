@@ -22,6 +22,10 @@ from ..compiled import CompiledLibrary
 from .band import C_SOURCE, BandKernel
 
 MAX_BLOCKS = 4
+# -O2 (gcc 12, N = 200 battery): band LDLᵀ 27 us (-O1 33, -O3 66: its vectorised loops of
+# m ~ 8 terms are slower), ws_prepare 65 us (-O1 77). Without -ffast-math or contraction the
+# results are the same bits at every level.
+OPT_FLAGS = ["-O2", "-fno-math-errno"]
 
 _C = r"""
 #include <math.h>
@@ -52,6 +56,16 @@ typedef struct {
     double *dv, *dy, *dw, *dgap, *mu;
     double pivot_rel, refine_tol, slack_move;
     long long refine;
+    /* gather plans (fast._Plans): the contributions to each target of a sum, in the order
+       of the scatter-add they replace, so that every sum is the same sequence of additions
+       (the same bits) but accumulates in a register: a scatter-add onto repeated indices
+       waits for its previous store at every term. buf holds the H, J, P values of every
+       block (J[b], H[b], P[b] point into it). */
+    const long long *kg_ptr, *kg_src;          /* band entries (size + 1): buf indices */
+    const long long *xg_ptr, *xg_src, *xg_row;  /* unknowns (n_x + 1): J entries, their rows */
+    const long long *rg_ptr, *rg_src, *rg_col;  /* rows (n_g + 1): J entries, their unknowns */
+    const double *buf;
+    double *P[NB];
 } WS;
 
 int band_ldl(long long n, long long m, double* A, const double* tiny, long long* neg);
@@ -108,19 +122,24 @@ int ws_evaluate(WS* s, const double* x, double* g, double* f, int derivs, int he
         double* restrict grad = s->grad;
         double* restrict Jty = s->Jty;
         memset(grad, 0, s->n_x * sizeof(double));
-        memset(Jty, 0, s->n_x * sizeof(double));
         for (b = 0; b < s->nb; ++b) {
-            long long nc = s->ncopy[b], nJ = s->nnzJ[b];
+            long long nc = s->ncopy[b];
             if (s->fo[b]) {
                 const long long* restrict gv = s->G_var[b];
                 const double* restrict go = s->gob[b];
                 for (k = 0; k < nc * s->ngrad[b]; ++k) grad[gv[k]] += go[k] * s->d_f;
             }
-            {
-                const long long* restrict Jr = s->J_row[b];
-                const long long* restrict Jv = s->J_var[b];
-                const double* restrict J = s->J[b];
-                for (k = 0; k < nc * nJ; ++k) Jty[Jv[k]] += J[k] * s->y[Jr[k]];
+        }
+        {
+            const long long* restrict ptr = s->xg_ptr;
+            const long long* restrict src = s->xg_src;
+            const long long* restrict xr = s->xg_row;
+            const double* restrict buf = s->buf;
+            const double* restrict y = s->y;
+            for (j = 0; j < s->n_x; ++j) {
+                double t = 0.0;
+                for (k = ptr[j]; k < ptr[j + 1]; ++k) t += buf[src[k]] * y[xr[k]];
+                Jty[j] = t;
             }
         }
         for (k = 0; k < s->nterm; ++k)
@@ -241,29 +260,33 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
             D[i] = delta_c > 0 ? sg / (1.0 + delta_c * sg) : sg;  /* 1/(1/sg + dc) */
         } else { sig_s[i] = 1.0; inv_sig_s[i] = 1.0; D[i] = 0.0; }
     }
-    memset(K, 0, (size + 1) * sizeof(double));
     for (b = 0; b < s->nb; ++b) {
-        long long nc = s->ncopy[b], R = s->R[b], nJ = s->nnzJ[b], nH = s->nnzH[b],
-                  np_ = s->npair[b];
+        long long nc = s->ncopy[b], R = s->R[b], nJ = s->nnzJ[b], np_ = s->npair[b];
         const long long* restrict row = s->row[b];
-        const long long* restrict fH = s->flatH[b];
-        const long long* restrict fE = s->flatE[b];
-        const long long* restrict fP = s->flatP[b];
         const long long* restrict pp = s->pp[b];
         const long long* restrict pq = s->pq[b];
         const long long* restrict pr = s->pr[b];
-        const double* restrict H = s->H[b];
         const double* restrict J = s->J[b];
         double* restrict Drow = s->Drow[b];
+        double* restrict P = s->P[b];
         for (k = 0; k < nc * R; ++k) Drow[k] = D[row[k]];
-        for (k = 0; k < nc * nH; ++k) K[fH[k]] += H[k];
-        for (k = 0; k < nc * nJ; ++k) K[fE[k]] += J[k];
         for (c = 0; c < nc; ++c) {
             const double* restrict Jc = J + c * nJ;
             const double* restrict Dc = Drow + c * R;
-            const long long* restrict fc = fP + c * np_;
-            for (t = 0; t < np_; ++t) K[fc[t]] += Dc[pr[t]] * Jc[pp[t]] * Jc[pq[t]];
+            double* restrict Pc = P + c * np_;
+            for (t = 0; t < np_; ++t) Pc[t] = Dc[pr[t]] * Jc[pp[t]] * Jc[pq[t]];
         }
+    }
+    {   /* K[p] = 0 + its H, J_E, J_I^T D J_I terms in the order of the block scatters */
+        const long long* restrict ptr = s->kg_ptr;
+        const long long* restrict src = s->kg_src;
+        const double* restrict buf = s->buf;
+        for (i = 0; i < size; ++i) {
+            double a = 0.0;
+            for (k = ptr[i]; k < ptr[i + 1]; ++k) a += buf[src[k]];
+            K[i] = a;
+        }
+        K[size] = 0.0;
     }
     {
         const long long* restrict df = s->diag_free;
@@ -272,20 +295,27 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
         for (k = 0; k < s->n_fixed; ++k) K[s->diag_fixed[k]] = 1.0;
         for (k = 0; k < s->n_e; ++k) K[s->diag_e[k]] -= delta_c;
     }
-    /* pivot floors: pivot_rel times the largest entry of each row */
-    for (i = 0; i < n_kkt; ++i) tiny[i] = 0.0;
-    for (i = 0; i < n_kkt; ++i) {
-        const double* restrict Ki = K + i * w;
-        double ti = tiny[i];
-        for (t = 0; t <= m && t <= i; ++t) {
-            double a = fabs(Ki[t]);
-            if (a > ti) ti = a;
-            if (a > tiny[i - t]) tiny[i - t] = a;
+    /* pivot floors: pivot_rel times the largest entry of each row (its band row and the
+       band column below it; a maximum, in any order); the entries outside the matrix
+       (t > i) are zero */
+    {
+        int bad = 0;
+        for (i = 0; i < n_kkt; ++i) {
+            const double* restrict Ki = K + i * w;
+            double ti = 0.0;
+            for (t = 0; t <= m && t <= i; ++t) {
+                double a = fabs(Ki[t]);
+                if (!isfinite(a)) bad = 1;
+                if (a > ti) ti = a;
+            }
+            for (t = 1; t <= m && i + t < n_kkt; ++t) {
+                double a = fabs(K[(i + t) * w + t]);
+                if (a > ti) ti = a;
+            }
+            tiny[i] = ti * s->pivot_rel;
         }
-        tiny[i] = ti > tiny[i] ? ti : tiny[i];
+        if (bad) return -2;   /* NaN or inf in K */
     }
-    for (i = 0; i < n_kkt; ++i) tiny[i] *= s->pivot_rel;
-    for (i = 0; i < size; ++i) if (!isfinite(K[i])) return -2;   /* NaN or inf in K */
     memcpy(s->A, K, size * sizeof(double));
     return band_ldl(n_kkt, m, s->A, tiny, neg);
 }
@@ -331,13 +361,16 @@ void ws_direction(WS* s, int use_c)
     /* tg = D t_I, t_I = r_I + r_s / sig_s, r_I = -c, r_s = y + rb_s (inequality rows) */
     for (i = 0; i < n_g; ++i)
         tg[i] = ineq[i] ? D[i] * (-c[i] + (y[i] + rb[n_x + i]) * inv_sig_s[i]) : 0.0;
-    for (i = 0; i < n_x; ++i) tx[i] = rb[i] - s->grad[i] - s->Jty[i];
-    for (b = 0; b < s->nb; ++b) {
-        long long nnz = s->ncopy[b] * s->nnzJ[b];
-        const long long* restrict Jr = s->J_row[b];
-        const long long* restrict Jv = s->J_var[b];
-        const double* restrict J = s->J[b];
-        for (k = 0; k < nnz; ++k) tx[Jv[k]] += J[k] * tg[Jr[k]];
+    {
+        const long long* restrict ptr = s->xg_ptr;
+        const long long* restrict src = s->xg_src;
+        const long long* restrict xr = s->xg_row;
+        const double* restrict buf = s->buf;
+        for (i = 0; i < n_x; ++i) {
+            double t = rb[i] - s->grad[i] - s->Jty[i];
+            for (k = ptr[i]; k < ptr[i + 1]; ++k) t += buf[src[k]] * tg[xr[k]];
+            tx[i] = t;
+        }
     }
     for (i = 0; i < n_x; ++i) rhs[pos_x[i]] = fixed[i] ? 0.0 : tx[i];
     for (i = 0; i < n_g; ++i) if (eq[i]) rhs[pos_e[i]] = -c[i];
@@ -360,13 +393,16 @@ void ws_direction(WS* s, int use_c)
     }
     for (i = 0; i < n_x; ++i) dv[i] = fixed[i] ? 0.0 : sol[pos_x[i]];
     /* J dx into dy, then the multipliers and slacks of every row */
-    memset(dy, 0, n_g * sizeof(double));
-    for (b = 0; b < s->nb; ++b) {
-        long long nnz = s->ncopy[b] * s->nnzJ[b];
-        const long long* restrict Jr = s->J_row[b];
-        const long long* restrict Jv = s->J_var[b];
-        const double* restrict J = s->J[b];
-        for (k = 0; k < nnz; ++k) dy[Jr[k]] += J[k] * dv[Jv[k]];
+    {
+        const long long* restrict ptr = s->rg_ptr;
+        const long long* restrict src = s->rg_src;
+        const long long* restrict rc = s->rg_col;
+        const double* restrict buf = s->buf;
+        for (i = 0; i < n_g; ++i) {
+            double t = 0.0;
+            for (k = ptr[i]; k < ptr[i + 1]; ++k) t += buf[src[k]] * dv[rc[k]];
+            dy[i] = t;
+        }
     }
     for (i = 0; i < n_g; ++i) {
         if (ineq[i]) {
@@ -392,6 +428,65 @@ void ws_direction(WS* s, int use_c)
     }
 }
 
+/* numpy's pairwise summation of a[0..n) (numpy/_core/src/umath/loops_utils.h.src,
+   DOUBLE_pairwise_sum), so that a mean here is np.mean's to the bit */
+static double pairwise_sum(const double* a, long long n)
+{
+    if (n < 8) {
+        long long i;
+        double res = 0.0;
+        for (i = 0; i < n; ++i) res += a[i];
+        return res;
+    } else if (n <= 128) {
+        long long i, j;
+        double r[8], res;
+        for (j = 0; j < 8; ++j) r[j] = a[j];
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (j = 0; j < 8; ++j) r[j] += a[i + j];
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; ++i) res += a[i];
+        return res;
+    } else {
+        long long n2 = n / 2;
+        n2 -= n2 % 8;
+        return pairwise_sum(a, n2) + pairwise_sum(a + n2, n - n2);
+    }
+}
+
+double ws_mean(const double* a, long long n) { return n ? pairwise_sum(a, n) / (double)n : 0.0; }
+
+void ws_alphas(WS* s, double tau, double* ap, double* ad);
+
+/* Mehrotra's predictor-corrector step with the factorisation of ws_prepare (fast._Run.
+   _mehrotra_numpy's formulas): the affine direction (targets 0) and its steps to the
+   boundary, the centring sigma = (mu_aff / mu)^3, the corrector (targets sigma mu - dgap
+   dw) into dv, dy, dw, dgap and its steps ap, ad with tau = min(max(tau_min, 1 - mu),
+   tau_max). */
+void ws_mehrotra(WS* s, double tau_min, double tau_max, double* ap, double* ad)
+{
+    long long k, nterm = s->nterm;
+    double* restrict mu = s->mu;
+    const double* restrict wv = s->w;
+    const double* restrict gap = s->gap;
+    const double* restrict dgap = s->dgap;
+    const double* restrict dw = s->dw;
+    double mu0, mu_aff, sigma, a1, d1, tau;
+    for (k = 0; k < nterm; ++k) mu[k] = wv[k] * gap[k];
+    mu0 = ws_mean(mu, nterm);
+    for (k = 0; k < nterm; ++k) mu[k] = 0.0;
+    ws_direction(s, 0);
+    ws_alphas(s, 1.0, &a1, &d1);
+    for (k = 0; k < nterm; ++k) mu[k] = (gap[k] + a1 * dgap[k]) * (wv[k] + d1 * dw[k]);
+    mu_aff = ws_mean(mu, nterm);
+    sigma = mu0 > 0 ? pow(mu_aff / mu0, 3.0) : 0.0;
+    for (k = 0; k < nterm; ++k) mu[k] = sigma * mu0 - dgap[k] * dw[k];
+    ws_direction(s, 0);
+    tau = 1.0 - mu0;
+    if (!(tau > tau_min)) tau = tau_min;   /* max(TAU_MIN, 1 - mu) */
+    if (tau_max < tau) tau = tau_max;      /* min(., TAU_MAX) */
+    ws_alphas(s, tau, ap, ad);
+}
+
 /* fraction to the boundary: the largest steps <= 1 keeping gap + a dgap >= (1-tau) gap
    and w + a dw >= (1-tau) w */
 void ws_alphas(WS* s, double tau, double* ap, double* ad)
@@ -408,6 +503,8 @@ void ws_alphas(WS* s, double tau, double* ap, double* ad)
 
 _PTR_FIELDS = ("idx", "sgn", "pos_x", "pos_e", "free_idx", "diag_free", "diag_fixed",
                "diag_e")
+_PLAN_FIELDS = ("kg_ptr", "kg_src", "xg_ptr", "xg_src", "xg_row", "rg_ptr", "rg_src",
+                "rg_col")
 _BLOCK_PTRS = ("J_row", "J_var", "row", "flatH", "flatE", "flatP", "pp", "pq", "pr")
 _BLOCK_FUNS = ("fj", "fo", "fh")
 _BLOCK_SIZES = ("ncopy", "R", "nnzJ", "nnzH", "npair")
@@ -437,13 +534,15 @@ class Workspace(ctypes.Structure):
                 + [("d_f", ctypes.c_double), ("bnd", _P)]
                 + [(k, _P) for k in _STATE]
                 + [("pivot_rel", ctypes.c_double), ("refine_tol", ctypes.c_double),
-                   ("slack_move", ctypes.c_double), ("refine", _L)])
+                   ("slack_move", ctypes.c_double), ("refine", _L)]
+                + [(k, _P) for k in _PLAN_FIELDS + ("buf",)]
+                + [("P", _P * MAX_BLOCKS)])
 
 
 @lru_cache(maxsize=1)
 def compiled_library():
     """The kernel's CompiledLibrary (band LDLᵀ and the iteration's linear algebra)."""
-    return CompiledLibrary("diamond_kernel", [], extra_c=C_SOURCE + _C)
+    return CompiledLibrary("diamond_kernel", [], extra_c=C_SOURCE + _C, opt_flags=OPT_FLAGS)
 
 
 @lru_cache(maxsize=1)
@@ -472,6 +571,10 @@ def library():
             ("ws_errors", [ctypes.POINTER(Workspace), ctypes.c_double, _P], None),
             ("ws_update", [ctypes.POINTER(Workspace), ctypes.c_double, ctypes.c_double,
                            ctypes.c_double, ctypes.c_double, ctypes.c_double], None),
+            ("ws_mehrotra", [ctypes.POINTER(Workspace), ctypes.c_double, ctypes.c_double,
+                             ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)],
+             None),
+            ("ws_mean", [_P, _L], ctypes.c_double),
             ("ws_theta_phi", [ctypes.POINTER(Workspace), _P, _P, ctypes.c_double,
                               ctypes.c_double, _P], None)):
         f = lib.symbol(name)
@@ -507,7 +610,7 @@ def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: floa
             getattr(ws, k)[b] = ptr(blk[k], np.int64) if blk[k] is not None else 0
         for k in _BLOCK_FUNS:
             getattr(ws, k)[b] = blk[k] or 0
-        for k in ("J", "H", "Drow") + _BLOCK_DATA:
+        for k in ("J", "H", "Drow", "P") + _BLOCK_DATA:
             a = blk[k]
             if a is None:
                 getattr(ws, k)[b] = 0
@@ -524,6 +627,12 @@ def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: floa
         assert a.flags.c_contiguous and a.dtype == np.float64, k
         keep.append(a)
         setattr(ws, k, a.ctypes.data)
+    for k in _PLAN_FIELDS:
+        setattr(ws, k, ptr(arrays[k], np.int64))
+    buf = arrays["buf"]
+    assert buf.flags.c_contiguous and buf.dtype == np.float64
+    keep.append(buf)
+    ws.buf = buf.ctypes.data
     ws.pivot_rel = pivot_rel
     ws.refine = refine
     ws.refine_tol = refine_tol
