@@ -200,3 +200,45 @@ def test_planner_plans_a_loop_of_picks(battery):
     for r, x in zip(results, (0.10, 0.15)):
         assert r.problem.path.place == (x, -0.72)
         assert r.status.ok and r.nlp_solver == "fast"
+
+
+def test_kernel_mean_is_numpys_to_the_bit():
+    """ws_mehrotra's mean (numpy's pairwise summation) equals np.mean, so that the C
+    predictor-corrector takes the steps of _mehrotra_numpy."""
+    from diamond_ocp.nlp import kernel as K
+    lib = K.library()
+    if lib is None:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(1)
+    for n in [0, 1, 7, 8, 9, 127, 128, 129, 1000, 3399, 8193, 20001]:
+        a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
+        want = float(np.mean(a)) if n else 0.0
+        assert lib["ws_mean"](a.ctypes.data, n) == want, n
+
+
+@pytest.mark.parametrize("m", [1, 3, 8, 24, 30])
+def test_band_cases_agree_with_the_numpy_reference(m):
+    """band_ldl / band_solve, specialised for m <= 24 and general above, agree with the
+    numpy reference and solve the system."""
+    from diamond_ocp.nlp import band as B
+    from diamond_ocp.nlp import kernel as K
+    bk = K.band()
+    if not bk.compiled:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(m)
+    n = 3 * m + 7
+    A = rng.standard_normal((n, m + 1))
+    A[:, 0] = np.abs(A[:, 0]) + 2.0 * m
+    tiny = np.full(n, 1e-12)
+    F1, F2 = A.copy(), A.copy()
+    assert bk.ldl(F1, tiny) == B._ldl_numpy(F2, tiny)
+    assert np.allclose(F1, F2, rtol=1e-10, atol=1e-12)
+    b = rng.standard_normal(n)
+    x1 = bk.solve(F1, b.copy())
+    x2 = B._solve_numpy(F1, b.copy())
+    assert np.allclose(x1, x2, rtol=1e-10, atol=1e-14)
+    K_ = A.copy()
+    for t in range(1, m + 1):
+        K_[:t, t] = 0.0
+    r = bk.matvec(K_, x1) - b
+    assert np.max(np.abs(r)) < 1e-9 * (1 + np.max(np.abs(b)))

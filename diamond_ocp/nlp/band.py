@@ -18,11 +18,8 @@ import ctypes
 import numpy as np
 
 C_SOURCE = r"""
-/* A (n x (m+1)) lower band, A[i*(m+1)+t] = A(i, i-t). In place: L (unit lower) below the
-   diagonal and 1/d_i on it (products instead of divisions in the loops and the solves).
-   Returns 0, or 1 + the index of the first pivot with |d_i| <= tiny[i] (the factorisation
-   stops there). *neg: number of negative pivots. */
-int band_ldl(long long n, long long m, double* A, const double* tiny, long long* neg)
+/* band_ldl and band_solve (below) for any m */
+static int band_ldl_any(long long n, long long m, double* A, const double* tiny, long long* neg)
 {
     long long i, j, k, w = m + 1;
     double work[1024];
@@ -50,8 +47,7 @@ int band_ldl(long long n, long long m, double* A, const double* tiny, long long*
     return 0;
 }
 
-/* Solve (L D L^T) x = b in place, b (n,), A factored by band_ldl */
-void band_solve(long long n, long long m, const double* A, double* b)
+static void band_solve_any(long long n, long long m, const double* A, double* b)
 {
     long long i, k, w = m + 1;
     for (i = 0; i < n; ++i) {
@@ -67,6 +63,106 @@ void band_solve(long long n, long long m, const double* A, double* b)
         double s = b[i];
         for (k = i + 1; k <= k1; ++k) s -= A[k * w + (k - i)] * b[k];
         b[i] = s;
+    }
+}
+
+
+/* The same arithmetic, in the same order, with the half bandwidth m a compile-time constant
+   (the cases of band_ldl and band_solve): the loops of the rows away from the top unroll
+   fully and wk stays in registers (N = 200 battery, m = 8, gcc -O2: LDLᵀ 25 -> 14 us, solve
+   14.5 -> 10.5 us, the same bits). */
+#define BAND_UNROLL _Pragma("GCC unroll 16")
+static inline __attribute__((always_inline)) int band_ldl_m(long long n, const long long m,
+                                                            double* A, const double* tiny,
+                                                            long long* neg)
+{
+    long long i, j, k, w = m + 1, ng = 0;
+    double wk[32];
+    for (i = 0; i < n; ++i) {
+        long long j0 = i - m > 0 ? i - m : 0;
+        double* Ai = A + i * w;
+        double d;
+        if (i >= m) {
+            BAND_UNROLL for (j = 0; j < m; ++j) {   /* column j0 + j */
+                double s = Ai[m - j];
+                const double* Aj = A + (j0 + j) * w;
+                BAND_UNROLL for (k = 0; k < j; ++k) s -= wk[k] * Aj[j - k];
+                wk[j] = s;
+                Ai[m - j] = s * Aj[0];
+            }
+            d = Ai[0];
+            BAND_UNROLL for (k = 0; k < m; ++k) d -= wk[k] * Ai[m - k];
+        } else {
+            for (j = j0; j < i; ++j) {
+                double s = Ai[i - j];
+                const double* Aj = A + j * w;
+                for (k = j0; k < j; ++k) s -= wk[k - j0] * Aj[j - k];
+                wk[j - j0] = s;
+                Ai[i - j] = s * Aj[0];
+            }
+            d = Ai[0];
+            for (k = j0; k < i; ++k) d -= wk[k - j0] * Ai[i - k];
+        }
+        if (!(d > tiny[i] || d < -tiny[i])) { Ai[0] = d; *neg = ng; return (int)(i + 1); }
+        if (d < 0) ++ng;
+        Ai[0] = 1.0 / d;
+    }
+    *neg = ng;
+    return 0;
+}
+
+static inline __attribute__((always_inline)) void band_solve_m(long long n, const long long m,
+                                                               const double* A, double* b)
+{
+    long long i, k, w = m + 1;
+    for (i = 0; i < m && i < n; ++i) {
+        const double* Ai = A + i * w;
+        double s = b[i];
+        for (k = 0; k < i; ++k) s -= Ai[i - k] * b[k];
+        b[i] = s;
+    }
+    for (; i < n; ++i) {
+        const double* Ai = A + i * w;
+        double s = b[i];
+        BAND_UNROLL for (k = m; k >= 1; --k) s -= Ai[k] * b[i - k];
+        b[i] = s;
+    }
+    for (i = 0; i < n; ++i) b[i] *= A[i * w];
+    for (i = n - 1; i >= n - m && i >= 0; --i) {
+        double s = b[i];
+        for (k = i + 1; k < n; ++k) s -= A[k * w + (k - i)] * b[k];
+        b[i] = s;
+    }
+    for (; i >= 0; --i) {
+        double s = b[i];
+        BAND_UNROLL for (k = 1; k <= m; ++k) s -= A[(i + k) * w + k] * b[i + k];
+        b[i] = s;
+    }
+}
+
+#define BAND_CASES(X) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11) X(12) \
+    X(13) X(14) X(15) X(16) X(17) X(18) X(19) X(20) X(21) X(22) X(23) X(24)
+
+/* A (n x (m+1)) lower band, A[i*(m+1)+t] = A(i, i-t). In place: L (unit lower) below the
+   diagonal and 1/d_i on it (products instead of divisions in the loops and the solves).
+   Returns 0, or 1 + the index of the first pivot with |d_i| <= tiny[i] (the factorisation
+   stops there). *neg: number of negative pivots. */
+int band_ldl(long long n, long long m, double* A, const double* tiny, long long* neg)
+{
+#define BAND_LDL_CASE(M) case M: return band_ldl_m(n, M, A, tiny, neg);
+    switch (m) {
+    BAND_CASES(BAND_LDL_CASE)
+    default: return band_ldl_any(n, m, A, tiny, neg);
+    }
+}
+
+/* Solve (L D L^T) x = b in place, b (n,), A factored by band_ldl */
+void band_solve(long long n, long long m, const double* A, double* b)
+{
+#define BAND_SOLVE_CASE(M) case M: band_solve_m(n, M, A, b); return;
+    switch (m) {
+    BAND_CASES(BAND_SOLVE_CASE)
+    default: band_solve_any(n, m, A, b);
     }
 }
 
