@@ -202,9 +202,11 @@ def test_planner_plans_a_loop_of_picks(battery):
         assert r.status.ok and r.nlp_solver == "fast"
 
 
-def test_kernel_mean_is_numpys_to_the_bit():
+def test_kernel_mean_is_numpys():
     """ws_mehrotra's mean (numpy's pairwise summation) equals np.mean, so that the C
-    predictor-corrector takes the steps of _mehrotra_numpy."""
+    predictor-corrector takes the steps of _mehrotra_numpy: to the bit with numpy's
+    summation order today; the bound is pairwise summation's rounding error (another
+    summation order in a future numpy), which moves an iterate by as little."""
     from diamond_ocp.nlp import kernel as K
     lib = K.library()
     if lib is None:
@@ -213,7 +215,9 @@ def test_kernel_mean_is_numpys_to_the_bit():
     for n in [0, 1, 7, 8, 9, 127, 128, 129, 1000, 3399, 8193, 20001]:
         a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
         want = float(np.mean(a)) if n else 0.0
-        assert lib["ws_mean"](a.ctypes.data, n) == want, n
+        got = lib["ws_mean"](a.ctypes.data, n)
+        bound = (2 + np.log2(n + 1)) * np.finfo(float).eps * (np.mean(np.abs(a)) if n else 0)
+        assert abs(got - want) <= bound, n   # pairwise summation's rounding bound
 
 
 @pytest.mark.parametrize("m", [1, 3, 8, 24, 30])
