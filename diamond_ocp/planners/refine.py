@@ -209,8 +209,11 @@ def subdivision(local: np.ndarray, target: float, step: int, cap: int) -> np.nda
 
 def subdivide(grid: np.ndarray, n: np.ndarray) -> np.ndarray:
     """grid with interval k cut into n[k] equal pieces."""
-    pieces = [np.linspace(a, b, m + 1)[:-1] for a, b, m in zip(grid[:-1], grid[1:], n)]
-    return np.append(np.concatenate(pieces), grid[-1])
+    n = np.asarray(n, dtype=int)
+    k = np.repeat(np.arange(len(n)), n)                  # the interval of each new node
+    j = np.arange(len(k)) - np.repeat(np.cumsum(n) - n, n)  # its place in the interval
+    inner = grid[k] + (grid[k + 1] - grid[k]) * (j / n[k])
+    return np.append(inner, grid[-1])
 
 
 def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
