@@ -21,7 +21,7 @@ from .status import Status
 
 ACTIVE_TOL = 5e-3    # a limit counts as active where it is used to within 0.5 %
 LIMIT_TOL = 5e-3     # verified peaks above a limit by more than this are never "optimal"
-VERIFY_SAMPLES = 8   # points per interval of the verification (the back-off's density)
+VERIFY_SAMPLES = 8   # points per interval of the verification (and of the convex back-off)
 VERIFY_POINTS = 4000  # fewer per interval where a profile has more than this many intervals
 
 COLUMNS = ("t", "s", "sd", "sdd", "sddd", "x", "y", "vx", "vy", "ax", "ay",
@@ -54,6 +54,8 @@ class Result:
     enforced: tuple = ()
     nlp_solver: str = ""
     warnings: tuple = ()
+    _checked: Any = field(default=None, repr=False)  # (profile, Check) the planner measured
+
 
     @property
     def problem(self):
@@ -107,11 +109,11 @@ class Result:
         """Every kind of limit measured on the continuous trajectory (limits.Check), at
         VERIFY_SAMPLES points per interval (fewer where there are more than VERIFY_POINTS
         intervals), the nodes and the switching points."""
-        n = len(self.profile.dt)
-        per = max(1, min(VERIFY_SAMPLES, int(np.ceil(VERIFY_POINTS / max(n, 1)))))
+        if self._checked is not None and self._checked[0] is self.profile:
+            return self._checked[1]  # the planner's own last check of this profile
         extra = self.info.get("switch_times", ())
         return check_profile(every_limit(self.problem.limits), self.dynamics, self.profile,
-                             per, extra)
+                             verify_density(len(self.profile.dt)), extra)
 
     def dense(self) -> dict[str, np.ndarray]:
         """The columns at the verification's times (sorted): what the plots draw (computed
@@ -219,10 +221,17 @@ def not_enforced_warnings(problem, method: str, enforced) -> tuple:
                  for lim in active_limits(problem.limits) if lim.name not in enforced)
 
 
+def verify_density(n_intervals: int) -> int:
+    """Points per interval of the verification of a profile of n_intervals intervals."""
+    return max(1, min(VERIFY_SAMPLES, int(np.ceil(VERIFY_POINTS / max(n_intervals, 1)))))
+
+
 def finish(method: str, N: int, status: Status, profile, dyn, t0: float, *, message: str,
-           iterations: int, enforced, nlp_solver: str = "", **info) -> Result:
+           iterations: int, enforced, nlp_solver: str = "", checked=None, **info) -> Result:
     """The Result of a solve started at perf_counter() t0; raises InfeasibleError or
-    SolverError (with the Result attached) unless the status is ok."""
+    SolverError (with the Result attached) unless the status is ok. checked: the planner's
+    own verification-grade Check of this profile (every limit at verify_density, no extra
+    points), which Result.verification then reuses."""
     T = profile.duration if status.ok else float("nan")
     if status.ok and not np.isfinite(T):  # e.g. a node at rest inside a too coarse grid
         status, T = Status.FAILED, float("nan")
@@ -231,7 +240,8 @@ def finish(method: str, N: int, status: Status, profile, dyn, t0: float, *, mess
     result = Result(method=method, N=N, status=status, traversal_time=T,
                     solve_time=time.perf_counter() - t0, profile=profile, dynamics=dyn,
                     message=message, iterations=iterations, info=info,
-                    enforced=tuple(enforced), nlp_solver=nlp_solver, warnings=warn)
+                    enforced=tuple(enforced), nlp_solver=nlp_solver, warnings=warn,
+                    _checked=None if checked is None else (profile, checked))
     raise_on_failure(result)
     return result
 

@@ -748,7 +748,8 @@ def test_exports_documented(doc):
 
 
 def _public_members(cls) -> set[str]:
-    names = {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
+    names = ({f.name for f in dataclasses.fields(cls) if not f.name.startswith("_")}
+             if dataclasses.is_dataclass(cls) else set())
     for name, _ in inspect.getmembers(cls):
         if not name.startswith("_"):
             names.add(name)

@@ -100,3 +100,20 @@ def test_jerk_solutions_do_not_chatter(battery, name, J, most):
     problem = kinds(battery)[name].replace(limits={"jerk_max": J})
     r = solve(problem, "jerk")
     assert _sign_changes_on_speed_arcs(r) <= most
+
+
+def test_the_reused_back_off_check_is_the_verification(battery):
+    """The convex planner's last back-off check is the Result's verification (not measured
+    twice): the same points and values as a fresh verification of the same profile."""
+    from diamond_ocp.limits import check_profile, every_limit
+    from diamond_ocp.result import verify_density
+
+    r = solve(battery.replace(limits={"jerk_max": None}, solver={"method": "convex"}))
+    assert r._checked is not None and r._checked[0] is r.profile
+    fresh = check_profile(every_limit(r.problem.limits), r.dynamics, r.profile,
+                          verify_density(len(r.profile.dt)))
+    reused = r.verification
+    assert reused is r._checked[1]
+    np.testing.assert_array_equal(reused.t, fresh.t)
+    for name, values in fresh.values.items():
+        np.testing.assert_allclose(reused.values[name], values, rtol=1e-12, atol=0)

@@ -1,8 +1,9 @@
 """The convex planner: grid, starting guess, NLP solve and the back-off that makes the limits
 hold between the grid nodes (docs/reference.md, "Methods").
 
-After a solve the continuous trajectory is checked at BACKOFF_SAMPLES points in time per
-interval; where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that
+After a solve the continuous trajectory is checked with the verification's own check
+(every limit, result.VERIFY_SAMPLES points in time per interval; the Result reuses the last
+one); where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that
 limit on that interval are backed off and the NLP is solved again from its solution, at most
 BACKOFF_ROUNDS times. BACKOFF_TOL = 0.2 % keeps a 2.5x margin to the 0.5 % the limits must
 hold to everywhere.
@@ -15,16 +16,15 @@ import time
 import numpy as np
 
 from ..coefficients import BASE_FIELDS, Coefficients, PathDynamics, make_grid
-from ..limits import active_limits, check_profile
+from ..limits import active_limits, check_profile, every_limit
 from ..mpvc import check_static, mpvc
 from ..nlp import rows
 from ..nlp.convex import guess_from_nodes
 from ..nlp.solvers import Solvers
 from ..profile import LinearAccelerationProfile
-from ..result import Result, finish
+from ..result import Result, finish, verify_density
 from . import refine
 
-BACKOFF_SAMPLES = 8
 BACKOFF_TOL = 2e-3
 BACKOFF_ROUNDS = 3
 BACKOFF_GAIN = 1.2     # an acceleration-level bound moves in by this times the excess
@@ -123,9 +123,10 @@ def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True,
         b = b.copy()
         b[[0, -1]] = 0.0  # rest to rest (the solver returns its bound to ~1e-17)
         profile = LinearAccelerationProfile.from_nodes(grid, b, a)
+        check = None
         if not sol.status.ok or rounds == BACKOFF_ROUNDS or not backoff:
             break
-        check = check_profile(limits, dyn, profile, BACKOFF_SAMPLES)
+        check = check_profile(every_limit(problem.limits), dyn, profile, verify_density(N))
         new = backoff_factors(check, limits, N, factors)
         if new is None:
             break
@@ -134,4 +135,4 @@ def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True,
     return finish("convex", N, sol.status, profile, dyn, t0, message=sol.message,
                   iterations=sol.iterations, enforced=[lim.name for lim in limits],
                   nlp_solver=sol.solver, objective=sol.f, backoff_rounds=rounds,
-                  attempts=attempts)
+                  attempts=attempts, checked=check)
