@@ -17,7 +17,7 @@ from .errors import ConfigError, DiamondError, InfeasibleError, PathError, Solve
 from .result import COLUMNS, Result
 from .status import Status
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 
 def solve(problem, method=None, N=None):
