@@ -35,6 +35,16 @@ from .ipopt import Solution
 # Ipopt's defaults where the algorithm is Ipopt's (names as in its options)
 BOUND_PUSH = 1e-2        # initial point at least this far inside a bound (relative)
 BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
+# A line-search solve that fails is restarted once from the same start pushed only this far
+# inside its bounds (bound_push = bound_frac). The jerk NLP's b = ṡ² near the path ends is
+# ~1e-7–1e-4 (and c = ṡ ~1e-4–1e-2) on the short ramp intervals; pushed to 1e-2 they break
+# the kinematic links at every node of the ramps (8 of b at N = 200, 139 at N = 3200), and
+# at N = 3200 the monotone barrier at μ = 1e-3 then drives b, c at a few nodes next to the
+# ends onto their bound (gaps 1e-7 down to 1e-12, bound multipliers 1e3–1e10, δ_w up to
+# 1e5) until the line search fails (a restoration phase would be needed). From a start that
+# keeps those values the same tasks converge in ~50 iterations (the first solve is kept
+# as it is where it converges: only failures are restarted).
+RESTART_PUSH = 1e-8
 TAU_MIN = 0.99           # fraction to the boundary, max(TAU_MIN, 1 − μ) ...
 TAU_MAX = 0.995          # ... but no closer: gaps of slacks ~20 lose their digits below ~1e-14
 KAPPA_SIGMA = 1e10       # bound multipliers kept within [μ/(κ s), κ μ/s]
@@ -368,17 +378,36 @@ class FastSolver:
         eq = np.isfinite(data.lbg) & (data.lbg == data.ubg) & depends
         ineq = ~eq & (np.isfinite(data.lbg) | np.isfinite(data.ubg)) & depends
         kkt = self._kkt(blocks, eq, ineq, fixed)
-        ev = _Eval(blocks, data.p, self.band)
-        try:
-            with np.errstate(all="ignore"):
-                out = _Run(self, kkt, ev, data, mode, max_iter, observer).run()
-        except _Failure as exc:
-            out = (Status.FAILED, exc.x, float("nan"), exc.iterations, str(exc), None)
+        out = self._run(kkt, blocks, data, mode, max_iter, observer)
         status, x, f, iters, message, lam = out
+        restart = None
+        if status == Status.FAILED and not mode["mehrotra"] and iters < max_iter:
+            # the line-search mode's failures: once more from the start, pushed less far
+            # inside the bounds (RESTART_PUSH), with the iterations left
+            iters = max(iters, 0)
+            restart = {"first_message": message, "first_iterations": iters,
+                       "bound_push": RESTART_PUSH}
+            status, x, f, more, message, lam = self._run(
+                kkt, blocks, data, mode, max_iter - iters, observer, RESTART_PUSH)
+            iters += more
+            message = (f"{message} (restarted with bound_push {RESTART_PUSH:g} after "
+                       f"{restart['first_iterations']} iterations: {restart['first_message']})")
         return Solution(status=status, x=x, f=f, iterations=iters, message=message,
                         solver=self.name, lam_g=lam,
                         stats={"time": time.perf_counter() - t0, "bandwidth": kkt.m,
-                               "kkt_size": kkt.n})
+                               "kkt_size": kkt.n, "restart": restart})
+
+    def _run(self, kkt, blocks, data, mode, max_iter, observer, push=None):
+        """One interior-point run from data.x0 (pushed inside the bounds by push, Ipopt's
+        bound_push and bound_frac; default BOUND_PUSH, BOUND_FRAC): its outcome (status, x,
+        f, iterations, message, multipliers)."""
+        ev = _Eval(blocks, data.p, self.band)
+        pf = {} if push is None else {"push": push, "frac": push}
+        try:
+            with np.errstate(all="ignore"):
+                return _Run(self, kkt, ev, data, mode, max_iter, observer, **pf).run()
+        except _Failure as exc:
+            return (Status.FAILED, exc.x, float("nan"), exc.iterations, str(exc), None)
 
 
 class _Failure(Exception):
@@ -394,9 +423,11 @@ class _Run:
     sgn (v[idx] − bnd) > 0 and its multiplier w[k] ≥ 0. The state lives in arrays that a C
     workspace (kernel.py) points to; they are updated in place."""
 
-    def __init__(self, solver, kkt, ev, data, mode, max_iter, observer=None):
+    def __init__(self, solver, kkt, ev, data, mode, max_iter, observer=None,
+                 push: float = BOUND_PUSH, frac: float = BOUND_FRAC):
         self.kkt, self.ev, self.mode, self.max_iter = kkt, ev, mode, max_iter
         self.observer = observer
+        self.push, self.frac = push, frac
         self.band = solver.band
         self.C = K.library()
         n_x, n_g = ev.n_x, ev.n_g
@@ -404,7 +435,7 @@ class _Run:
         fixed = kkt.fixed
         lx, ux = data.lbx.astype(float), data.ubx.astype(float)
         x = self._push(np.asarray(data.x0, dtype=float).copy(), lx, ux,
-                       np.isfinite(lx) & ~fixed, np.isfinite(ux) & ~fixed)
+                       np.isfinite(lx) & ~fixed, np.isfinite(ux) & ~fixed, push, frac)
         x[fixed] = lx[fixed]
         ev.set_scaling(x)
         d = ev.d_g
@@ -480,12 +511,12 @@ class _Run:
         self._g_trial = np.zeros(n_g)
 
     @staticmethod
-    def _push(v, lo, hi, has_lo, has_hi):
+    def _push(v, lo, hi, has_lo, has_hi, push=BOUND_PUSH, frac=BOUND_FRAC):
         """v moved inside its bounds as Ipopt's bound_push / bound_frac do."""
         both = has_lo & has_hi
         rng = np.where(both, hi - lo, np.inf)
-        pl = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lo)), BOUND_FRAC * rng)
-        pu = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(hi)), BOUND_FRAC * rng)
+        pl = np.minimum(push * np.maximum(1.0, np.abs(lo)), frac * rng)
+        pu = np.minimum(push * np.maximum(1.0, np.abs(hi)), frac * rng)
         v = np.where(has_lo, np.maximum(v, lo + pl), v)
         v = np.where(has_hi, np.minimum(v, hi - pu), v)
         return v
@@ -598,7 +629,8 @@ class _Run:
         _, g = self.fg(a["v"])
         lo, hi = self.lo_s, self.hi_s
         a["v"][self.n_x:] = np.where(kkt.ineq, self._push(g, lo, hi, np.isfinite(lo),
-                                                          np.isfinite(hi)), 0.0)
+                                                          np.isfinite(hi), self.push,
+                                                          self.frac), 0.0)
         a["w"][:] = 1.0
         self.evaluate()
         y = self.least_squares_multipliers()
