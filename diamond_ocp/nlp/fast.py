@@ -16,8 +16,10 @@ Two modes, as Ipopt's option sets (ipopt.OPTION_SETS) ask:
   line search (Wächter & Biegler 2006, §2.3–2.4) and inertia correction (§3.1): the
   Hessian is regularised by δ_w until the matrix has exactly as many negative pivots as
   equality constraints.
-There is no restoration phase: where the line search fails, the iteration limit is reached
-or a NaN appears, the solve reports failure and the caller falls back to Ipopt.
+There is no restoration phase: where the line search fails (or a NaN appears) in the
+line-search mode, the solve is restarted once from the same start pushed less far inside
+its bounds (RESTART_PUSH); where that fails too, or the iteration limit is reached, the
+solve reports failure and the caller falls back to Ipopt.
 """
 
 from __future__ import annotations
