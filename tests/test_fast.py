@@ -159,6 +159,31 @@ def test_a_failing_fast_solve_falls_back_to_ipopt_and_says_so(battery, monkeypat
     assert r.summary()["nlp_solver"] == "ipopt"
 
 
+def test_a_failed_line_search_solve_is_restarted_once_before_the_fallback(battery,
+                                                                          monkeypatch):
+    """A jerk solve whose first run fails is run again from a start pushed RESTART_PUSH
+    inside its bounds (not handed to Ipopt), and says so; the restart reaches the same T
+    (the optimum does not depend on the start: 1e-9 is the fast solver's bar against
+    Ipopt)."""
+    p = fixed(battery)
+    reference = Planner(p).solve(p)
+    real, pushes = F.FastSolver._run, []
+
+    def first_fails(self, kkt, blocks, data, mode, max_iter, observer, push=None):
+        pushes.append(push)
+        if push is None:
+            return (Status.FAILED, data.x0, float("nan"), 5, "forced failure", None)
+        return real(self, kkt, blocks, data, mode, max_iter, observer, push)
+
+    monkeypatch.setattr(F.FastSolver, "_run", first_fails)
+    r = Planner(p).solve(p)
+    assert r.nlp_solver == "fast"
+    assert F.RESTART_PUSH in pushes
+    jerk_attempts = [a for a in r.info["attempts"] if "restarted" in a[1]]
+    assert jerk_attempts and "forced failure" in jerk_attempts[0][1]
+    assert r.traversal_time == pytest.approx(reference.traversal_time, rel=1e-9)
+
+
 def test_gravity_infeasible_is_infeasible_error(battery):
     for method in ("convex", "jerk"):
         problem = battery if method == "jerk" else convex(battery)

@@ -34,8 +34,14 @@ class BuiltCase(ConstantDynamics):
         q_s = np.column_stack([bump, np.ones(n)])
         f = np.column_stack([s, np.full(n, -0.7)])
         z = np.zeros((n, 2))
+        # d/ds of a2, a1 (a0 and the path are constant or linear; q_ss is taken as 0)
+        dg = lambda c, w: -2 * (s - c * self.L) / (w * self.L) ** 2 * g(c, w)  # noqa: E731
+        a2_s = np.column_stack([-np.pi / self.L * np.sin(np.pi * s / self.L), np.zeros(n)])
+        a1_s = np.column_stack([3 * dg(0.5, 0.05), 0.6 * np.pi / self.L
+                                * np.cos(2 * np.pi * s / self.L) + 4 * dg(0.75, 0.03)])
         return Coefficients(s=s, f=f, f_s=np.tile([1.0, 0.0], (n, 1)), f_ss=z, q=z,
-                            q_s=q_s, q_ss=z, a2=a2, a1=a1, a0=a0)
+                            q_s=q_s, q_ss=z, a2=a2, a1=a1, a0=a0, f_sss=z, f_ssss=z,
+                            q_sss=z, a2_s=a2_s, a1_s=a1_s, a0_s=z)
 
 
 @pytest.fixture(scope="module")
