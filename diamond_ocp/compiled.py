@@ -179,7 +179,8 @@ def _warn_fallback(name: str, why: str) -> None:
     if not _fallback_warned:
         _fallback_warned = True
         print(f"diamond_ocp: warning: {name} is evaluated by CasADi, not compiled C "
-              f"(slower): {why}", file=sys.stderr, flush=True)
+              f"(slower), and the fast NLP solver, which needs compiled C, leaves the NLPs "
+              f"to Ipopt: {why}", file=sys.stderr, flush=True)
 
 
 def _wrapper_c(fname: str, n_in: int, n_out: int) -> str:

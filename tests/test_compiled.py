@@ -299,3 +299,22 @@ def test_no_compiler_or_failed_compilation_falls_back(cache, monkeypatch):
     assert not bad.compiled and "failed" in bad.reason
     assert_equal_rel(bad["scal"](t, z), map_reference(bad.functions["scal"], 2, [t, z]))
     assert [p.name for p in cache.iterdir()] == []  # no partial file left
+
+
+def test_without_compiled_code_ipopt_solves_and_says_why(tmp_path):
+    """Without a compiler (here DIAMOND_OCP_NO_COMPILE) the fast solver, whose iteration is
+    C only, leaves every NLP to Ipopt: the solve succeeds, says so on stderr, and
+    summary.json names Ipopt (it used to fail with a traceback)."""
+    import json
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "DIAMOND_OCP_NO_COMPILE": "1"}
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "diamond_ocp", "solve", str(root / "configs" / "battery.yaml"),
+         "--method", "convex", "--no-plots", "--out", str(out)],
+        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr and "Ipopt" in proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "optimal" and summary["nlp_solver"] == "ipopt"

@@ -345,6 +345,12 @@ class FastSolver:
         self._kkts: dict = {}
         self.band = K.band()
 
+    @property
+    def available(self) -> bool:
+        """Whether its C kernel could be compiled (it needs a C compiler, and
+        DIAMOND_OCP_NO_COMPILE unset): the iteration's linear algebra has no other form."""
+        return bool(K.compiled_library().compiled)
+
     def _structure(self, nlp):
         if nlp.key not in self._blocks:
             kind = nlp.key[0]

@@ -9,6 +9,8 @@ from .ipopt import IpoptSolver, Solution
 from .jerk import JerkNLP
 
 NLP_SOLVERS = ("fast", "ipopt")
+UNAVAILABLE = ("unavailable: its C kernel was not compiled (no C compiler found, or "
+               "DIAMOND_OCP_NO_COMPILE set); Ipopt solved instead")
 
 
 class Solvers:
@@ -51,11 +53,13 @@ class Solvers:
         """Solve with the configured solver; returns the solution and the attempts made
         [(solver, status message, iterations)]. The fast solver's failures fall back to
         Ipopt with the same option set, unless fallback is False (a solve that only
-        refines a result already found)."""
+        refines a result already found); without its C kernel Ipopt solves every NLP."""
         attempts = []
         n = len(data.grid) - 1
         watch = self.observer
-        if self.nlp_solver == "fast":
+        if self.nlp_solver == "fast" and not self.fast.available:
+            attempts.append(("fast", UNAVAILABLE, 0))   # Ipopt is then the only solver
+        elif self.nlp_solver == "fast":
             if watch is not None:
                 watch("fast", option_set, n, -1, None)
             sol = self.fast.solve(nlp, data, option_set, max_iter, warm,
