@@ -36,9 +36,8 @@ _PREFIX = {ConfigError: "config error", PathError: "path error", InfeasibleError
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # exit 2 with a one-line message, as argparse does
-        self.print_usage(sys.stderr)
-        self.exit(2, f"{self.prog}: error: {message}\n")
+    def error(self, message):  # exit 2 with one line (argparse prints its usage first)
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _grid_intervals(text: str) -> int:

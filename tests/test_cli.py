@@ -73,13 +73,16 @@ def test_infeasible_exit_1_and_stale_csv_removed(tmp_path, capsys):
     assert not (out / "trajectory.csv").exists()
 
 
-def test_bad_arguments_exit_2():
+def test_bad_arguments_exit_2_with_one_line():
     for args in (["solve", str(BATTERY), "--method", "fast"], ["solve", str(BATTERY), "--N", "x"],
-                 ["solve", str(BATTERY), "--N", "1"], ["frobnicate"]):
+                 ["solve", str(BATTERY), "--N", "1"], ["solve", str(BATTERY), "--rate", "0"],
+                 ["compare", str(BATTERY), "--N", "5"], ["frobnicate"], []):
         proc = subprocess.run([sys.executable, "-m", "diamond_ocp", *args], cwd=ROOT,
                               capture_output=True, text=True)
         assert proc.returncode == 2, args
         assert "Traceback" not in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1, (args, proc.stderr)
+        assert "error:" in proc.stderr and "--help" in proc.stderr, args
 
 
 def test_missing_file_exit_2(tmp_path):

@@ -190,7 +190,8 @@ def test_grid_and_method_arguments_get_the_config_rules(tmp_path, capsys, quick)
             main(["solve", str(BATTERY), "--N", N])
         assert exc.value.code == 2
         err = capsys.readouterr().err
-        rules.append(re.search(rf"--N = {N}: (.*)$", err.strip()).group(1))
+        rules.append(re.search(rf"--N = {N}: (.*?)(?: \(see .* --help\))?$",
+                               err.strip()).group(1))
     assert rules == ["must be at least 10 (two grid intervals per path segment)"] * 2
     assert main(["solve", str(quick), "--method", "jerk", "--out", str(tmp_path / "o")]) == 2
     line = one_line(capsys.readouterr().err)

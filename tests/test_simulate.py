@@ -251,7 +251,9 @@ def test_cli_from_a_malformed_trajectory(tmp_path, capsys):
                                   ["--kp", "10", "--bandwidth", "8"]])
 def test_cli_bad_arguments(tmp_path, capsys, argv):
     assert _run([str(BATTERY), "--out", str(tmp_path / "o"), *argv]) == 2
-    assert _one_line(capsys.readouterr().err).startswith("config error:")
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("config error:")
+    assert f"{argv[0]}" in line or "--bandwidth" in line, line   # the option, by its name
 
 
 def test_cli_out_is_a_file(tmp_path, capsys):

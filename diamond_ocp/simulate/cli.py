@@ -112,8 +112,12 @@ def _simulate(args) -> int:
     from .outputs import write_outputs
     from .replay import Settings, check_mismatch, check_settings, default_pd, mismatch_study
 
-    check_settings(Settings(rate=args.rate, hold=args.hold, kp=args.kp, kd=args.kd))
-    check_mismatch(args.payload_error, args.torque_error)
+    try:
+        check_settings(Settings(rate=args.rate, hold=args.hold, kp=args.kp, kd=args.kd))
+        check_mismatch(args.payload_error, args.torque_error)
+    except ConfigError as exc:   # the API's names as the command line's options
+        key, _, rest = str(exc).partition(" = ")
+        raise ConfigError(f"--{key.replace('_', '-')} = {rest}") from None
     problem = load_config(args.config)
     out = (Path(args.out) if args.out else
            Path("out") / Path(args.config).stem / "simulate")
