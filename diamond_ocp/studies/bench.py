@@ -102,7 +102,7 @@ FULL = Settings(calls=15, table_calls=7, scaling_N=(100, 200, 400, 800, 1600, 32
                 sweep_tasks=(600, 240), sweep_budget=20.0, cold_runs=3, memory_N=3200,
                 breakdown_calls=7, overlap=False, warmup=5)
 # quick: a loose tolerance, so that the refinement stops at its first estimate
-QUICK = Settings(calls=2, table_calls=0, scaling_N=(100, 200, 400), scaling_calls=1,
+QUICK = Settings(calls=1, table_calls=0, scaling_N=(100, 200, 400), scaling_calls=1,
                  toppra_N=(200, 800), reference_N=400, sweep_tasks=(6, 4),
                  sweep_budget=20.0, cold_runs=1,
                  memory_N=400, breakdown_calls=1, overlap=True, warmup=0, tol=1e-2)
