@@ -925,6 +925,12 @@ def _ms(x) -> str:
     return _f(x, ".2f", 1e3)
 
 
+def _violation(x: float) -> str:
+    """A violation cell in %, bold above LIMIT_TOL."""
+    v = _f(x, ".3f", 100) + " %"
+    return f"**{v}**" if x > LIMIT_TOL else v
+
+
 def _result(t: dict) -> str:
     """'met' / 'missed' with value/limit, or why there is none."""
     if t["met"] is None:
@@ -987,9 +993,7 @@ def markdown(rep: dict) -> str:
               "| method | N | T [s] | error | violation | cold [ms] | warm [ms] | note |",
               "|---|---|---|---|---|---|---|---|"]
     for r in rep["methods"]:
-        v = _f(r["violation"], ".3f", 100) + " %"
-        if r["violation"] > LIMIT_TOL:
-            v = f"**{v}**"
+        v = _violation(r["violation"])
         ref_note = " vs jerk optimum" if r["reference"] == "jerk" else ""
         lines.append(f"| {r['method']} | {r['N']} | {r['traversal_time']:.6f} | "
                      f"{_f(r['error'], '+.4f', 100)} %{ref_note} | {v} | {_ms(r['cold_time'])} | "
@@ -1004,9 +1008,7 @@ def markdown(rep: dict) -> str:
               "| method | N | final N | T [s] | error | violation | time [ms] |",
               "|---|---|---|---|---|---|---|"]
     for p in rep["accuracy"]:
-        v = _f(p["violation"], ".3f", 100) + " %"
-        if p["violation"] > LIMIT_TOL:
-            v = f"**{v}**"
+        v = _violation(p["violation"])
         lines.append(f"| {p['method']} | {p['N']} | {p['final_N']} | {p['T']:.6f} | "
                      f"{_f(p['error'], '+.5f', 100)} % | {v} | {_ms(p['time'])} |")
     lines += ["", f"Time to {ACCURACY_GOAL:g}:"]
