@@ -227,6 +227,18 @@ def test_planner_plans_a_loop_of_picks(battery):
         assert r.status.ok and r.nlp_solver == "fast"
 
 
+def test_the_c_predictor_corrector_takes_the_numpy_steps(battery, monkeypatch):
+    """ws_mehrotra (one C call) and _mehrotra_numpy (its formulas in numpy) give the same
+    iterations and optimum on the battery convex NLP: the C step is the documented one
+    (1e-12: rounding of the means, see the next test)."""
+    p = convex(fixed(battery))
+    c_step = Planner(p).solve(p)
+    monkeypatch.setattr(F._Run, "_mehrotra", F._Run._mehrotra_numpy)
+    numpy_step = Planner(p).solve(p)
+    assert numpy_step.iterations == c_step.iterations
+    assert numpy_step.traversal_time == pytest.approx(c_step.traversal_time, rel=1e-12)
+
+
 def test_kernel_mean_is_numpys():
     """ws_mehrotra's mean (numpy's pairwise summation) equals np.mean, so that the C
     predictor-corrector takes the steps of _mehrotra_numpy: to the bit with numpy's

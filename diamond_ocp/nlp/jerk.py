@@ -19,8 +19,9 @@ limit is active in a corner, solutions of nearly equal T alternate the jerk betw
 (chattering, a torque ripple); the term picks the smoothest of them. It adds at most W·T to
 the objective and moves T far less (≤ 4e-6 relative measured on four tasks at five jerk
 limits, against solver.tol = 1e-4; the reported T is the trajectory's exact duration, not
-the objective). The problem is non-convex through the kinematic equalities; it is started from the convex
-solution resampled on this grid and slowed down in time (planners/jerk.py).
+the objective). The problem is non-convex through the kinematic equalities; it is
+started from the convex solution resampled on this grid and slowed down in time
+(planners/jerk.py).
 
 Limits, from their canonical rows (limits.py):
 - acceleration level (e.g. the torques): at the nodes, linear in (a, b); inside every
