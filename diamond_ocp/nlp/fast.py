@@ -47,6 +47,16 @@ BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
 # keeps those values the same tasks converge in ~50 iterations (the first solve is kept
 # as it is where it converges: only failures are restarted).
 RESTART_PUSH = 1e-8
+# A warm start (the Mehrotra mode only: data.x0 is a solution of the same task, on this
+# grid or moved onto it by nlp/warm.py) is pushed only this far inside the bounds, its
+# bound multipliers WARM_MU / gap (the scaled problem's complementarity) and its equality
+# multipliers 0. Measured on the ten test tasks (battery N = 200 refined to 325–550
+# intervals): the refined solve takes 16–18 iterations from the solve on the grid before
+# it, 27–59 cold, at the same optimum (T to 1e-11). Pushed 1e-6 or 1e-8 it took more than
+# cold, 1e-2 no fewer than 1e-3; the multipliers of the solution moved along (as densities
+# along the grid) saved no iteration.
+WARM_PUSH = 1e-3
+WARM_MU = 1e-4
 TAU_MIN = 0.99           # fraction to the boundary, max(TAU_MIN, 1 − μ) ...
 TAU_MAX = 0.995          # ... but no closer: gaps of slacks ~20 lose their digits below ~1e-14
 KAPPA_SIGMA = 1e10       # bound multipliers kept within [μ/(κ s), κ μ/s]
@@ -371,9 +381,11 @@ class FastSolver:
         return self._kkts[key]
 
     def solve(self, nlp, data, option_set: str = "convex", max_iter: int = 3000,
-              warm: Solution | None = None, observer=None) -> Solution:
-        """Solve; observer: None or observer(iteration, objective), called every
-        iteration."""
+              warm=None, observer=None) -> Solution:
+        """Solve; warm: None, or the solution data.x0 comes from (a Solution on this grid,
+        a warm.WarmPoint moved onto it): in the Mehrotra mode the solve then starts warm
+        (WARM_PUSH, WARM_MU), and where that fails, cold; observer: None or
+        observer(iteration, objective), called every iteration."""
         t0 = time.perf_counter()
         mode = MODES[option_set]
         blocks = self._structure(nlp)
@@ -386,9 +398,24 @@ class FastSolver:
         eq = np.isfinite(data.lbg) & (data.lbg == data.ubg) & depends
         ineq = ~eq & (np.isfinite(data.lbg) | np.isfinite(data.ubg)) & depends
         kkt = self._kkt(blocks, eq, ineq, fixed)
-        out = self._run(kkt, blocks, data, mode, max_iter, observer)
-        status, x, f, iters, message, lam = out
         restart = None
+        warm_start = warm is not None and mode["mehrotra"]
+        if warm_start:
+            status, x, f, iters, message, lam = self._run(kkt, blocks, data, mode, max_iter,
+                                                          observer, warm=True)
+            if not status.ok:
+                # a warm start that did not converge: the cold start with the iterations left
+                restart = {"first_message": message, "first_iterations": max(iters, 0),
+                           "warm": True}
+                status, x, f, more, message, lam = self._run(
+                    kkt, blocks, data, mode, max(max_iter - max(iters, 0), 1), observer)
+                iters = max(iters, 0) + more
+                message = (f"{message} (cold after a warm start failed after "
+                           f"{restart['first_iterations']} iterations: "
+                           f"{restart['first_message']})")
+        else:
+            status, x, f, iters, message, lam = self._run(kkt, blocks, data, mode, max_iter,
+                                                          observer)
         if status == Status.FAILED and not mode["mehrotra"] and iters < max_iter:
             # the line-search mode's failures: once more from the start, pushed less far
             # inside the bounds (RESTART_PUSH), with the iterations left
@@ -400,22 +427,29 @@ class FastSolver:
             iters += more
             message = (f"{message} (restarted with bound_push {RESTART_PUSH:g} after "
                        f"{restart['first_iterations']} iterations: {restart['first_message']})")
+        lam_g, lam_x = lam if lam is not None else (None, None)
         return Solution(status=status, x=x, f=f, iterations=iters, message=message,
-                        solver=self.name, lam_g=lam,
+                        solver=self.name, lam_g=lam_g, lam_x=lam_x,
                         stats={"time": time.perf_counter() - t0, "bandwidth": kkt.m,
-                               "kkt_size": kkt.n, "restart": restart})
+                               "kkt_size": kkt.n, "restart": restart,
+                               "warm": warm_start})
 
-    def _run(self, kkt, blocks, data, mode, max_iter, observer, push=None):
-        """One interior-point run from data.x0 (pushed inside the bounds by push, Ipopt's
-        bound_push and bound_frac; default BOUND_PUSH, BOUND_FRAC): its outcome (status, x,
-        f, iterations, message, multipliers)."""
+    def _run(self, kkt, blocks, data, mode, max_iter, observer, push=None,
+             warm: bool = False):
+        """One interior-point run from data.x0, pushed inside the bounds by push (Ipopt's
+        bound_push and bound_frac; default BOUND_PUSH, BOUND_FRAC), or with warm=True as a
+        warm start (WARM_PUSH, WARM_MU): its outcome (status, x, f, iterations, message,
+        (lam_g, lam_x))."""
         ev = _Eval(blocks, data.p, self.band)
         pf = {} if push is None else {"push": push, "frac": push}
+        if warm:
+            pf = {"push": WARM_PUSH, "frac": WARM_PUSH, "warm": True}
         try:
             with np.errstate(all="ignore"):
                 return _Run(self, kkt, ev, data, mode, max_iter, observer, **pf).run()
         except _Failure as exc:
             return (Status.FAILED, exc.x, float("nan"), exc.iterations, str(exc), None)
+
 
 
 class _Failure(Exception):
@@ -432,10 +466,11 @@ class _Run:
     workspace (kernel.py) points to; they are updated in place."""
 
     def __init__(self, solver, kkt, ev, data, mode, max_iter, observer=None,
-                 push: float = BOUND_PUSH, frac: float = BOUND_FRAC):
+                 push: float = BOUND_PUSH, frac: float = BOUND_FRAC, warm: bool = False):
         self.kkt, self.ev, self.mode, self.max_iter = kkt, ev, mode, max_iter
         self.observer = observer
         self.push, self.frac = push, frac
+        self.warm = warm
         self.band = solver.band
         self.C = K.library()
         n_x, n_g = ev.n_x, ev.n_g
@@ -633,6 +668,8 @@ class _Run:
     # --- the iteration ------------------------------------------------------------------
 
     def start(self):
+        if self.warm:
+            return self.start_warm()
         a, kkt = self.a, self.kkt
         _, g = self.fg(a["v"])
         lo, hi = self.lo_s, self.hi_s
@@ -645,6 +682,20 @@ class _Run:
         if y is not None and np.max(np.abs(y), initial=0.0) <= MULTIPLIER_INIT_MAX:
             a["y"][:] = y
             self.evaluate()
+
+    def start_warm(self):
+        """The warm start: x = data.x0 (pushed WARM_PUSH inside its bounds in __init__),
+        the slacks at g(x) pushed as far inside theirs, every bound multiplier WARM_MU /
+        gap, the equality multipliers 0."""
+        a, kkt, n_x = self.a, self.kkt, self.n_x
+        _, g = self.fg(a["v"])
+        lo, hi = self.lo_s, self.hi_s
+        a["v"][n_x:] = np.where(kkt.ineq, self._push(g, lo, hi, np.isfinite(lo),
+                                                          np.isfinite(hi), self.push,
+                                                          self.frac), 0.0)
+        a["y"][:] = 0.0
+        a["w"][:] = WARM_MU / (self.sgn * (a["v"][self.idx] - self.bnd))
+        self.evaluate()
 
     def least_squares_multipliers(self):
         """y minimising the dual infeasibility at the start (Ipopt's constraint multiplier
@@ -749,9 +800,15 @@ class _Run:
         self.C["ws_update"](ctypes.byref(self.ws), alpha_p, alpha_y, alpha_d, mu, clip)
 
     def _done(self, status, it, message):
-        a, ev = self.a, self.ev
-        return (status, a["v"][:self.n_x].copy(), float(self.f) / ev.d_f, it, message,
-                a["y"] * ev.d_g / ev.d_f)
+        """The outcome at the current iterate, its multipliers in CasADi's signs
+        (lam_g = y, lam_x = Σ of the upper minus the lower bound multipliers of each
+        unknown), unscaled."""
+        a, ev, n_x = self.a, self.ev, self.n_x
+        on_x = self.idx < n_x
+        lam_x = np.bincount(self.idx[on_x], weights=-self.sgn[on_x] * a["w"][on_x],
+                            minlength=n_x) / ev.d_f
+        return (status, a["v"][:n_x].copy(), float(self.f) / ev.d_f, it, message,
+                (a["y"] * ev.d_g / ev.d_f, lam_x))
 
     def _mehrotra(self, state):
         """Predictor-corrector step (Mehrotra 1992) with one factorisation: the formulas of

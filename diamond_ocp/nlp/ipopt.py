@@ -84,12 +84,15 @@ class IpoptSolver:
         return self._built[key]
 
     def solve(self, nlp, data, option_set: str = "convex", max_iter: int = 3000,
-              warm: Solution | None = None) -> Solution:
+              warm=None) -> Solution:
+        """Solve from data.x0; warm: None, or the solution data.x0 comes from (its
+        multipliers, where it is a Solution that has them, are passed on)."""
         solver = self.build(nlp, option_set, max_iter)
         args = dict(x0=data.x0, p=data.p, lbx=data.lbx, ubx=data.ubx, lbg=data.lbg,
                     ubg=data.ubg)
-        if warm is not None and warm.lam_g is not None and warm.lam_x is not None:
-            args.update(lam_g0=warm.lam_g, lam_x0=warm.lam_x)
+        lam_g, lam_x = getattr(warm, "lam_g", None), getattr(warm, "lam_x", None)
+        if lam_g is not None and lam_x is not None:
+            args.update(lam_g0=lam_g, lam_x0=lam_x)
         sol = solver(**args)
         stats = solver.stats()
         return Solution(status=_STATUS.get(stats["return_status"], Status.FAILED),

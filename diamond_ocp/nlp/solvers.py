@@ -49,11 +49,12 @@ class Solvers:
         return self._nlps[key]
 
     def solve(self, nlp, data, option_set: str, max_iter: int,
-              warm: Solution | None = None, fallback: bool = True) -> tuple[Solution, list]:
+              warm=None, fallback: bool = True) -> tuple[Solution, list]:
         """Solve with the configured solver; returns the solution and the attempts made
         [(solver, status message, iterations)]. The fast solver's failures fall back to
         Ipopt with the same option set, unless fallback is False (a solve that only
-        refines a result already found); without its C kernel Ipopt solves every NLP."""
+        refines a result already found); without its C kernel Ipopt solves every NLP.
+        warm: None, or the solution data.x0 comes from (a Solution, a warm.WarmPoint)."""
         attempts = []
         n = len(data.grid) - 1
         watch = self.observer

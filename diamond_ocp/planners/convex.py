@@ -7,6 +7,12 @@ one); where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds 
 limit on that interval are backed off and the NLP is solved again from its solution, at most
 BACKOFF_ROUNDS times. BACKOFF_TOL = 0.2 % keeps a 2.5x margin to the 0.5 % the limits must
 hold to everywhere.
+
+To the tolerance (refine.py) every solve after the first starts warm from the last solution
+on another grid (nlp/warm.py: its unknowns moved onto the new grid): the refined
+solve then takes ~16 Mehrotra iterations instead of ~30, the coarse solve of the error
+estimate ~7 instead of ~20. The back-off re-solves start warm from the solution they back
+off from.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from ..mpvc import check_static, mpvc
 from ..nlp import rows
 from ..nlp.convex import guess_from_nodes
 from ..nlp.solvers import Solvers
+from ..nlp.warm import WarmPoint
 from ..profile import LinearAccelerationProfile
 from ..result import Result, finish, verify_density
 from . import refine
@@ -80,10 +87,18 @@ def plan_convex(problem, N: int, dyn=None, solvers=None) -> Result:
     tol = problem.solver.tol
     if tol is None:
         return refine.verified(solve_convex(problem, N, dyn, solvers, grid=grid))
-    # the coarse solve only feeds the error estimate: no back-off
-    solve_on = refine.with_fallback(lambda g, role, fallback: solve_convex(
-        problem, len(g) - 1, dyn, solvers, backoff=role != "estimate", grid=g,
-        fallback=fallback))
+    last: dict = {}
+
+    def solve(g, role, fallback):
+        # the coarse solve only feeds the error estimate: no back-off, and it is no start
+        # for the refined solves (they start from the last solve on the refinement's grids)
+        r, point = _solve(problem, dyn, solvers, g, backoff=role != "estimate",
+                          fallback=fallback, warm=last.get("point"))
+        if role != "estimate" and point is not None:
+            last["point"] = point
+        return r
+
+    solve_on = refine.with_fallback(solve)
     result, ref = refine.adaptive(solve_on, grid, tol, N, keep=dyn.path.joints)
     result = refine.verified(result, solve_on, result.profile.s)
     return refine.finish(result, ref, tol, N, t0)
@@ -96,11 +111,21 @@ def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True,
 
     backoff=False is the solve of a starting guess (for the jerk method): no re-solves to
     make the limits hold between the nodes, and the looser option set "convex_start"."""
-    t0 = time.perf_counter()
     solvers = solvers or Solvers()
     dyn = dyn or PathDynamics(problem)
-    limits = convex_limits(problem)
     grid = make_grid(dyn.path, N) if grid is None else np.asarray(grid, dtype=float)
+    return _solve(problem, dyn, solvers, grid, backoff, fallback)[0]
+
+
+def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = True,
+           warm: WarmPoint | None = None) -> tuple[Result, WarmPoint | None]:
+    """solve_convex on ``grid``, started from ``warm`` (a solution of the same task on
+    another grid) where given; returns the Result and its final NLP solution as a
+    WarmPoint for the next solve (None where it failed). A warm solve
+    without back-off is held to the tight option set: from a start this close to the
+    answer the loose one would stop near the start, not near its own optimum."""
+    t0 = time.perf_counter()
+    limits = convex_limits(problem)
     N = len(grid) - 1
     nlp = solvers.convex_nlp(N, rows.shapes(limits))
     # the model at the nodes and midpoints: the static check there (the NLP's own points,
@@ -108,12 +133,15 @@ def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True,
     both = dyn.at(np.sort(np.concatenate([grid, grid[:-1] + 0.5 * np.diff(grid)])))
     check_static(dyn, limits, both)
     nodes, mids = _every_other(both, 0), _every_other(both, 1)
-    guess = guess_from_nodes(grid, initial_b(dyn, grid, limits, nodes))
-    option_set = "convex" if backoff else "convex_start"
+    moved = warm.onto(nlp.nlp, grid) if warm is not None else None
+    if moved is not None:
+        guess, warm = moved, WarmPoint(nlp.nlp, grid, moved)
+    else:
+        guess, warm = guess_from_nodes(grid, initial_b(dyn, grid, limits, nodes)), None
+    option_set = "convex" if backoff or warm is not None else "convex_start"
     factors: dict = {}
     rounds = 0
     attempts = []
-    warm = None
     while True:
         data = nlp.data(dyn, grid, limits, guess, factors, nodes=nodes, mids=mids)
         sol, tried = solvers.solve(nlp.nlp, data, option_set, problem.solver.max_iter, warm,
@@ -132,7 +160,8 @@ def solve_convex(problem, N: int, dyn=None, solvers=None, backoff: bool = True,
             break
         factors, guess, warm = new, sol.x, sol
         rounds += 1
+    point = WarmPoint(nlp.nlp, grid, sol.x) if sol.status.ok else None
     return finish("convex", N, sol.status, profile, dyn, t0, message=sol.message,
                   iterations=sol.iterations, enforced=[lim.name for lim in limits],
                   nlp_solver=sol.solver, objective=sol.f, backoff_rounds=rounds,
-                  attempts=attempts, checked=check)
+                  attempts=attempts, checked=check), point
