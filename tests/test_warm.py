@@ -14,6 +14,7 @@ from diamond_ocp.nlp.ipopt import IpoptSolver
 from diamond_ocp.nlp.solvers import Solvers
 from diamond_ocp.nlp.warm import WarmPoint
 from diamond_ocp.planners import convex as C
+from diamond_ocp.planners import jerk as J
 from diamond_ocp.planners import refine
 from diamond_ocp.plan import Planner
 
@@ -127,3 +128,22 @@ def test_a_failed_warm_start_goes_on_cold(battery, monkeypatch):
     assert warm.nlp_solver == "fast"
     assert "cold after a warm start failed" in warm.message, warm.message
     assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-12
+
+
+@pytest.mark.parametrize("name", ["battery", "velocity_bound"])
+def test_a_warm_refined_jerk_solve_reaches_the_cold_optimum_in_fewer_iterations(battery,
+                                                                                name):
+    """The jerk NLP on a refined grid started from the jerk solution on the N = 200 grid
+    (at its own speed, its check positions the expansion points): the cold start's T to
+    1e-8 (the two NLPs differ by their expansion points; 1e-9 measured), in fewer
+    iterations (14–29 against 37–49 measured on the test tasks)."""
+    problem = kinds(battery)[name].replace(solver={"tol": None})
+    dyn, solvers = PathDynamics(problem), Solvers()
+    start = J.JerkStart.of(problem, 200, dyn, solvers)
+    main = J.solve_jerk_on(problem, start.grid, start, dyn, solvers)
+    fine = refine.subdivide(start.grid, np.where(np.arange(200) % 3 == 0, 3, 1))
+    cold = J.solve_jerk_on(problem, fine, start, dyn, solvers)
+    warm = J.solve_jerk_on(problem, fine, start, dyn, solvers, warm=main)
+    assert cold.nlp_solver == warm.nlp_solver == "fast"
+    assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-8, name
+    assert warm.iterations < 0.8 * cold.iterations, (name, warm.iterations, cold.iterations)

@@ -47,16 +47,21 @@ BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
 # keeps those values the same tasks converge in ~50 iterations (the first solve is kept
 # as it is where it converges: only failures are restarted).
 RESTART_PUSH = 1e-8
-# A warm start (the Mehrotra mode only: data.x0 is a solution of the same task, on this
-# grid or moved onto it by nlp/warm.py) is pushed only this far inside the bounds, its
-# bound multipliers WARM_MU / gap (the scaled problem's complementarity) and its equality
-# multipliers 0. Measured on the ten test tasks (battery N = 200 refined to 325–550
-# intervals): the refined solve takes 16–18 iterations from the solve on the grid before
-# it, 27–59 cold, at the same optimum (T to 1e-11). Pushed 1e-6 or 1e-8 it took more than
-# cold, 1e-2 no fewer than 1e-3; the multipliers of the solution moved along (as densities
-# along the grid) saved no iteration.
+# A warm start (data.x0 is a solution of the same task, on this grid or moved onto it) is
+# pushed only WARM_PUSH inside the bounds, its bound multipliers are μ / gap with μ =
+# WARM_MU (Mehrotra) or WARM_MU_BARRIER (line search, also the barrier parameter it starts
+# with) and its equality multipliers 0. Measured on the ten test tasks, N = 200 refined:
+# - convex, refined grids of 325–550 intervals: 16–18 iterations from the solve on the grid
+#   before, 27–59 cold, at the same optimum (T to 1e-11). Pushed 1e-6 or 1e-8 it took more
+#   than cold, 1e-2 no fewer than 1e-3; the multipliers of the solution moved along (as
+#   densities along the grid) saved no iteration;
+# - jerk, refined grids of 375–750 intervals: 14–29 iterations, 37–49 cold (the coarse
+#   solve of the estimate 8–22, 21–37 cold), the same T to 1e-9. The barrier at 1e-4 drew
+#   the start 30 % away from the optimum first (T 0.297 → 0.386 s on the battery task) and
+#   saved nothing; 1e-6 and 1e-8 saved less than 1e-7.
 WARM_PUSH = 1e-3
 WARM_MU = 1e-4
+WARM_MU_BARRIER = 1e-7
 TAU_MIN = 0.99           # fraction to the boundary, max(TAU_MIN, 1 − μ) ...
 TAU_MAX = 0.995          # ... but no closer: gaps of slacks ~20 lose their digits below ~1e-14
 KAPPA_SIGMA = 1e10       # bound multipliers kept within [μ/(κ s), κ μ/s]
@@ -382,10 +387,10 @@ class FastSolver:
 
     def solve(self, nlp, data, option_set: str = "convex", max_iter: int = 3000,
               warm=None, observer=None) -> Solution:
-        """Solve; warm: None, or the solution data.x0 comes from (a Solution on this grid,
-        a warm.WarmPoint moved onto it): in the Mehrotra mode the solve then starts warm
-        (WARM_PUSH, WARM_MU), and where that fails, cold; observer: None or
-        observer(iteration, objective), called every iteration."""
+        """Solve; warm: None, or the solution of the same task data.x0 comes from (a
+        Solution on this grid, a warm.WarmPoint or a Result moved onto it): the solve then
+        starts warm (WARM_PUSH, WARM_MU, WARM_MU_BARRIER), and where that fails, cold;
+        observer: None or observer(iteration, objective), called every iteration."""
         t0 = time.perf_counter()
         mode = MODES[option_set]
         blocks = self._structure(nlp)
@@ -399,7 +404,7 @@ class FastSolver:
         ineq = ~eq & (np.isfinite(data.lbg) | np.isfinite(data.ubg)) & depends
         kkt = self._kkt(blocks, eq, ineq, fixed)
         restart = None
-        warm_start = warm is not None and mode["mehrotra"]
+        warm_start = warm is not None
         if warm_start:
             status, x, f, iters, message, lam = self._run(kkt, blocks, data, mode, max_iter,
                                                           observer, warm=True)
@@ -685,8 +690,9 @@ class _Run:
 
     def start_warm(self):
         """The warm start: x = data.x0 (pushed WARM_PUSH inside its bounds in __init__),
-        the slacks at g(x) pushed as far inside theirs, every bound multiplier WARM_MU /
-        gap, the equality multipliers 0."""
+        the slacks at g(x) pushed as far inside theirs, every bound multiplier μ / gap
+        (WARM_MU, or WARM_MU_BARRIER in the line-search mode), the equality multipliers
+        0."""
         a, kkt, n_x = self.a, self.kkt, self.n_x
         _, g = self.fg(a["v"])
         lo, hi = self.lo_s, self.hi_s
@@ -694,7 +700,8 @@ class _Run:
                                                           np.isfinite(hi), self.push,
                                                           self.frac), 0.0)
         a["y"][:] = 0.0
-        a["w"][:] = WARM_MU / (self.sgn * (a["v"][self.idx] - self.bnd))
+        mu = WARM_MU if self.mode["mehrotra"] else WARM_MU_BARRIER
+        a["w"][:] = mu / (self.sgn * (a["v"][self.idx] - self.bnd))
         self.evaluate()
 
     def least_squares_multipliers(self):
@@ -748,7 +755,7 @@ class _Run:
         a, mode = self.a, self.mode
         tol, acc_tol = mode["tol"], mode["acceptable_tol"]
         state = {"dw_last": 0.0, "it": 0}
-        mu = mode.get("mu_init", 0.1)
+        mu = WARM_MU_BARRIER if self.warm else mode.get("mu_init", 0.1)
         acceptable = since_best = 0
         best_E = np.inf
         filt = []

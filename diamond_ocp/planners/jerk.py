@@ -6,6 +6,10 @@ The start: the convex solution slowed down START_TIME_SCALE times (ṡ/λ, s̈/�
 dynamic part of the torques /λ²) lies well inside the torque limits and nearly inside the
 jerk limit, so the solver starts from the interior and only speeds it up, instead of first
 pulling a trajectory far outside the jerk limit (where the convex solution is) back in.
+
+To the tolerance (refine.py) every solve after the first starts warm from the last jerk
+solution on another grid, at its own speed (no slowing down): the refined solve then takes
+~14–29 iterations instead of ~37–49 (nlp/fast.py, WARM_MU_BARRIER).
 """
 
 from __future__ import annotations
@@ -92,8 +96,18 @@ def plan_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
     if tol is None:
         result = refine.verified(solve_jerk_on(problem, start.grid, start, dyn, solvers))
         return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
-    solve_on = refine.with_fallback(lambda g, role, fallback: solve_jerk_on(
-        problem, g, start, dyn, solvers, fallback=fallback))
+    last: dict = {}
+
+    def solve(g, role, fallback):
+        # every solve after the first starts warm from the last one on the refinement's
+        # grids (the coarse solve of the estimate is no start for the others)
+        r = solve_jerk_on(problem, g, start, dyn, solvers, fallback=fallback,
+                          warm=last.get("result"))
+        if role != "estimate":
+            last["result"] = r
+        return r
+
+    solve_on = refine.with_fallback(solve)
     result, ref = refine.adaptive(solve_on, start.grid, tol, N,
                                   keep=start.grid[np.isin(start.grid, dyn.path.joints)])
     result = refine.verified(result, solve_on, result.profile.s)
@@ -138,37 +152,54 @@ class JerkStart:
         J = jerk.bound
         grid, _ = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J,
                             joints=dyn.path.joints[1:-1])
-        dense_t = np.linspace(0.0, cp.duration, 40 * N + 1)
-        dense_s = np.maximum.accumulate(cp.sample(dense_t)[0])
+        dense_s, dense_t = _dense(cp)
         return cls(convex=convex, grid=grid, dense_s=dense_s, dense_t=dense_t)
 
     def times(self, s: np.ndarray) -> np.ndarray:
         """The convex solution's times at the path parameters s (increasing)."""
-        t = np.interp(s, self.dense_s, self.dense_t)
-        t[0], t[-1] = 0.0, self.convex.profile.duration
-        return np.maximum.accumulate(t)
+        return _times(self.dense_s, self.dense_t, s)
+
+
+def _dense(profile):
+    """A dense map from a profile's s to its time: 40 points per interval, (s, t)."""
+    dense_t = np.linspace(0.0, profile.duration, 40 * len(profile.dt) + 1)
+    return np.maximum.accumulate(profile.sample(dense_t)[0]), dense_t
+
+
+def _times(dense_s, dense_t, s: np.ndarray) -> np.ndarray:
+    """The times of a dense map at the path parameters s (increasing), exact at the ends."""
+    t = np.interp(s, dense_s, dense_t)
+    t[0], t[-1] = 0.0, dense_t[-1]
+    return np.maximum.accumulate(t)
 
 
 def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
-                  fallback: bool = True) -> Result:
+                  fallback: bool = True, warm: Result | None = None) -> Result:
     """The jerk NLP (nlp/jerk.py) on a grid of path parameters, started from the convex
-    solution at the same points, slowed down START_TIME_SCALE times; fallback: Ipopt and
-    the fallback option set where the first attempt fails."""
+    solution at the same points, slowed down START_TIME_SCALE times, or warm from a jerk
+    solution of the same task on another grid (``warm``, a Result: its trajectory at the
+    grid's points, also the check points' expansion positions); fallback: Ipopt and the
+    fallback option set where the first attempt fails."""
     t0 = time.perf_counter()
     limits = active_limits(problem.limits)
     N = len(grid) - 1
-    cp = start.convex.profile
-    t_guess = start.times(grid)
+    if warm is not None:
+        cp = warm.profile
+        t_guess = _times(*_dense(cp), grid)
+        lam = 1.0
+    else:
+        cp = start.convex.profile
+        t_guess = start.times(grid)
+        lam = START_TIME_SCALE
     _, sd, sdd, _ = cp.sample(t_guess)
     h = np.diff(t_guess)
     s_check = cp.sample((t_guess[:-1, None] + h[:, None] * np.array(CHECK_FRACTIONS)).ravel())[0]
     nlp = solvers.jerk_nlp(N, rows.shapes(limits))
-    lam = START_TIME_SCALE
     data = nlp.data(dyn, grid, limits, (sd / lam) ** 2, sdd / lam**2, h * lam,
                     s_check.reshape(N, -1))
     max_iter = problem.solver.max_iter
     sol, attempts = solvers.solve(nlp.nlp, data, "jerk", min(max_iter, JERK_PRIMARY_MAX_ITER),
-                                  fallback=fallback)
+                                  warm, fallback=fallback)
     if not sol.status.ok and fallback:
         sol, more = solvers.solve(nlp.nlp, data, "jerk_fallback", max_iter)
         attempts += more
