@@ -64,6 +64,22 @@ def test_every_target_has_a_value_or_a_reason(quick):
         assert t["target"] in md
 
 
+def test_the_same_n_targets_use_the_grid_alone(quick):
+    """toppra runs on N intervals: the new-task targets take the N-interval grid alone
+    (solver.tol = null) and name the figure as configured (refined) in their note."""
+    _, rep = quick
+    rows = {r["key"]: r for r in rep["new_task"]}
+    targets = {t["key"]: t for t in rep["targets"]}
+    assert rep["solver"]["tol"] is not None
+    for key, row in (("convex_new", "convex_new_fixed_grid/fast"),
+                     ("convex_repeat", "convex_repeat_fixed_grid/fast"),
+                     ("jerk_vs_toppra", "jerk_new_fixed_grid/fast")):
+        assert targets[key]["value"] == rows[row]["median"], key
+        assert "solver.tol = null" in targets[key]["target"]
+        assert "final N" in targets[key]["note"], key
+    assert rows["convex_repeat_fixed_grid/fast"]["final_N"] == rep["N"]
+
+
 def test_the_target_check_can_fail():
     missed = bench.target("x", "x", 0.02, 0.01, "s")
     met = bench.target("y", "y", 150.0, 100.0, "tasks/s", ">=")

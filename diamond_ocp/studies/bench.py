@@ -489,21 +489,39 @@ def targets(rep: dict) -> list[dict]:
     """Every planning-speed target against what was measured."""
     N = rep["N"]
     rows = {r["key"]: r for r in rep["new_task"]}
-    conv, conv_rep = rows.get("convex_new/fast"), rows.get("convex_repeat/fast")
-    jerk, top = rows.get("jerk_new/fast"), rows.get("toppra_new")
+    # at the same N as toppra: the N-interval grid alone (solver.tol = null), where the
+    # config refines; the figure as configured goes into the note
+    same_n = {m: rows.get(f"{m}_new_fixed_grid/fast") or rows.get(f"{m}_new/fast")
+              for m in ("convex", "jerk")}
+    conv, jerk = rows.get("convex_new/fast"), rows.get("jerk_new/fast")
+    conv_rep = rows.get("convex_repeat_fixed_grid/fast") or rows.get("convex_repeat/fast")
+    top = rows.get("toppra_new")
     no_toppra = rep["toppra"] or "toppra not measured"
     no_jerk = None if rep["reference"]["jerk"] else "no limits.jerk_max in the config"
-    c, j, t = _value(conv, "median"), _value(jerk, "median"), _value(top, "median")
+    c, j = _value(same_n["convex"], "median"), _value(same_n["jerk"], "median")
+    t = _value(top, "median")
+    grid = " (its grid alone, solver.tol = null)" if rep["solver"]["tol"] is not None else ""
+
+    def configured(row):
+        if row is None or rep["solver"]["tol"] is None:
+            return ""
+        return (f"to solver.tol = {rep['solver']['tol']:g}: {1e3 * row['median']:.2f} ms "
+                f"(final N {row.get('final_N')})")
+
     out = [
-        target("convex_vs_toppra", f"convex new task at N = {N} no slower than toppra "
-               "(interpolation, same N, same tasks)", c, t, "s", reason=no_toppra),
-        target("convex_new", f"convex new task at N = {N}", c, 0.010, "s"),
-        target("convex_repeat", f"convex repeated task at N = {N}", _value(conv_rep, "median"),
-               0.005, "s"),
-        target("jerk_vs_toppra", f"jerk new task at N = {N} within 5× toppra's",
-               j, None if t is None else 5 * t, "s", reason=no_jerk or no_toppra),
-        target("jerk_new_stretch", f"jerk new task at N = {N}", j, 0.020, "s",
-               kind="stretch", reason=no_jerk),
+        target("convex_vs_toppra", f"convex new task at N = {N}{grid} no slower than toppra "
+               "(interpolation, same N, same tasks)", c, t, "s", reason=no_toppra,
+               note=configured(conv)),
+        target("convex_new", f"convex new task at N = {N}{grid}", c, 0.010, "s",
+               note=configured(conv)),
+        target("convex_repeat", f"convex repeated task at N = {N}{grid}",
+               _value(conv_rep, "median"), 0.005, "s",
+               note=configured(rows.get("convex_repeat/fast"))),
+        target("jerk_vs_toppra", f"jerk new task at N = {N}{grid} within 5× toppra's",
+               j, None if t is None else 5 * t, "s", reason=no_jerk or no_toppra,
+               note=configured(jerk)),
+        target("jerk_new_stretch", f"jerk new task at N = {N}{grid}", j, 0.020, "s",
+               kind="stretch", reason=no_jerk, note=configured(jerk)),
     ]
     for method, row in (("convex", conv), ("jerk", jerk)):
         fixed = rows.get(f"{method}_new_fixed_grid/fast")
@@ -560,8 +578,8 @@ def targets(rep: dict) -> list[dict]:
     out.append(target("memory_jerk", f"peak memory of a jerk solve at N = {mem['N']} "
                       "(fresh process)", mem["vmhwm_mb"], 300.0, "MB", "<",
                       reason=mem["error"]))
-    out.append(target("convex_new_moonshot", f"convex new task at N = {N}", c, 0.002, "s",
-                      kind="moonshot"))
+    out.append(target("convex_new_moonshot", f"convex new task at N = {N}{grid}", c, 0.002,
+                      "s", kind="moonshot"))
     return out
 
 
@@ -666,6 +684,12 @@ class Bench:
                 rows.append(_series(t, r, key=f"{method}_new_fixed_grid/{solver}",
                                     label=f"{method}, new task, fixed grid", method=method,
                                     nlp_solver=solver, N=self.N))
+                if method == "convex" and solver == "fast":
+                    t, r = time_calls(lambda q: self.solve(solver, q, method),
+                                      [tasks[0]] * self.s.calls, fresh=False)
+                    rows.append(_series(t, r, key="convex_repeat_fixed_grid/fast",
+                                        label="convex, repeated task, fixed grid",
+                                        method=method, nlp_solver=solver, N=self.N))
         return rows
 
     def _cold(self, make) -> tuple[Result, float]:
