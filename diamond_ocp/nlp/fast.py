@@ -556,6 +556,7 @@ class _Run:
         self._ap, self._ad = ctypes.c_double(0.0), ctypes.c_double(0.0)
         self._f = ctypes.c_double(0.0)
         self._err = np.zeros(5)
+        self._accepted = None   # (μ, θ, φ) of the trial point the last step accepted
         self._g_trial = np.zeros(n_g)
 
     @staticmethod
@@ -596,7 +597,17 @@ class _Run:
         """(E_μ, dual infeasibility, primal infeasibility, complementarity), Ipopt's error."""
         e = self._err
         self.C["ws_errors"](ctypes.byref(self.ws), mu, e.ctypes.data)
-        dual, primal, comp, ysum, zsum = e
+        return self._error_of(*e)
+
+    def errors_again(self, mu):
+        """errors(mu) at the point of the last errors() call: only the complementarity
+        depends on μ (max |w gap − μ|, as ws_errors computes it)."""
+        a = self.a
+        comp = float(np.max(np.abs(a["w"] * a["gap"] - mu), initial=0.0))
+        dual, primal, _, ysum, zsum = self._err
+        return self._error_of(dual, primal, comp, ysum, zsum)
+
+    def _error_of(self, dual, primal, comp, ysum, zsum):
         n_z = max(len(self.idx), 1)
         s_d = max(S_MAX, (ysum + zsum) / (self.ev.n_g + n_z)) / S_MAX
         s_c = max(S_MAX, zsum / n_z) / S_MAX
@@ -786,7 +797,7 @@ class _Run:
                 # (as in LP codes; with the primal step the dual residual stalls)
                 alpha_y = alpha_d
             else:
-                while self.errors(mu)[0] <= KAPPA_EPS * mu and mu > tol / 10:
+                while self.errors_again(mu)[0] <= KAPPA_EPS * mu and mu > tol / 10:
                     mu = max(tol / 10, min(KAPPA_MU * mu, mu**THETA_MU))
                     filt.clear()
                 d, alpha_p, alpha_d = self._filter_step(state, mu, filt)
@@ -804,7 +815,9 @@ class _Run:
         for k in ("v", "y", "w"):
             if d[k] is not a["d" + k]:
                 a["d" + k][:] = d[k]
-        self.C["ws_update"](ctypes.byref(self.ws), alpha_p, alpha_y, alpha_d, mu, clip)
+        moved = self.C["ws_update"](ctypes.byref(self.ws), alpha_p, alpha_y, alpha_d, mu, clip)
+        if moved:
+            self._accepted = None   # a bound moved out: φ there is not the trial's
 
     def _done(self, status, it, message):
         """The outcome at the current iterate, its multipliers in CasADi's signs
@@ -859,7 +872,12 @@ class _Run:
         d = self.direction(mu)
         tau = min(max(TAU_MIN, 1.0 - mu), TAU_MAX)
         ap_max, ad = self.alphas(d, tau)
-        theta, phi = self._theta_phi(a["v"], a["g"], self.f, mu)
+        # θ, φ here: those of the trial point the last step accepted, at the same μ
+        if self._accepted is not None and self._accepted[0] == mu:
+            theta, phi = self._accepted[1:]
+        else:
+            theta, phi = self._theta_phi(a["v"], a["g"], self.f, mu)
+        self._accepted = None
         dphi = float(a["grad"] @ d["v"][:self.n_x]) - mu * float(np.sum(d["gap"] / a["gap"]))
         theta_max = state.setdefault("theta_max", 1e4 * max(1.0, theta))
         theta_min = state.setdefault("theta_min", 1e-4 * max(1.0, theta))
@@ -886,6 +904,7 @@ class _Run:
             f_t, g_t = self.fg(v_t)
             th_t, ph_t = self._theta_phi(v_t, g_t, f_t, mu)
             if acceptable(alpha, th_t, ph_t):
+                self._accepted = (mu, th_t, ph_t)
                 return d, alpha, ad
             if first and np.isfinite(th_t) and th_t >= theta:
                 soc = self._second_order_correction(mu, alpha, v_t, g_t, th_t, tau,
@@ -895,6 +914,7 @@ class _Run:
             first = False
             # a step too small to matter: take it (Ipopt's tiny-step rule)
             if np.max(np.abs(alpha * d["v"]) / (1 + np.abs(a["v"]))) < 1e-14:
+                self._accepted = (mu, th_t, ph_t)
                 return d, alpha, ad
             alpha *= 0.5
         raise _Failure("the line search found no acceptable step (a restoration phase "
@@ -913,6 +933,7 @@ class _Run:
             f_s, g_s = self.fg(v_s)
             th_s, ph_s = self._theta_phi(v_s, g_s, f_s, mu)
             if acceptable(alpha, th_s, ph_s):
+                self._accepted = (mu, th_s, ph_s)
                 return d_soc, a_soc, ad_soc
             if not np.isfinite(th_s) or th_s > KAPPA_SOC * th_old:
                 return None

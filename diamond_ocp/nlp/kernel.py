@@ -200,10 +200,11 @@ void ws_theta_phi(WS* s, const double* v, const double* g, double f, double mu, 
 }
 
 /* v += ap dv, y += ay dy, w += ad dw; with clip > 0 each w[k] is then kept within
-   [mu / (clip gap), clip mu / gap] at the new gaps (which are recomputed) */
-void ws_update(WS* s, double ap, double ay, double ad, double mu, double clip)
+   [mu / (clip gap), clip mu / gap] at the new gaps (which are recomputed). Returns the
+   number of bounds moved out (slack_move). */
+long long ws_update(WS* s, double ap, double ay, double ad, double mu, double clip)
 {
-    long long i, k;
+    long long i, k, moved = 0;
     for (i = 0; i < s->nv; ++i) s->v[i] += ap * s->dv[i];
     for (i = 0; i < s->n_g; ++i) s->y[i] += ay * s->dy[i];
     for (k = 0; k < s->nterm; ++k) {
@@ -216,6 +217,7 @@ void ws_update(WS* s, double ap, double ay, double ad, double mu, double clip)
         if (s->gap[k] < floor) {
             s->bnd[k] = vk - s->sgn[k] * floor;
             s->gap[k] = s->sgn[k] * (vk - s->bnd[k]);
+            ++moved;
         }
         if (clip > 0) {
             double lo = mu / (clip * s->gap[k]), hi = clip * mu / s->gap[k];
@@ -223,6 +225,7 @@ void ws_update(WS* s, double ap, double ay, double ad, double mu, double clip)
         }
         s->w[k] = wk;
     }
+    return moved;
 }
 void band_solve(long long n, long long m, const double* A, double* b);
 void band_matvec(long long n, long long m, const double* A, const double* x, double* y);
@@ -570,7 +573,7 @@ def library():
                              ctypes.c_int, ctypes.c_int], ctypes.c_int),
             ("ws_errors", [ctypes.POINTER(Workspace), ctypes.c_double, _P], None),
             ("ws_update", [ctypes.POINTER(Workspace), ctypes.c_double, ctypes.c_double,
-                           ctypes.c_double, ctypes.c_double, ctypes.c_double], None),
+                           ctypes.c_double, ctypes.c_double, ctypes.c_double], _L),
             ("ws_mehrotra", [ctypes.POINTER(Workspace), ctypes.c_double, ctypes.c_double,
                              ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)],
              None),
