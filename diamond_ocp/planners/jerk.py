@@ -42,7 +42,7 @@ RAMP_GROWTH = 1.5     # growth of the interval durations away from the ends
 RAMP_FLOOR = 0.05
 
 
-def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
+def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=(), dense=None):
     """N+1 nodes equally spaced in time along a profile, refined at the ends: (s_k, t_k).
 
     The jerk transcription resolves time, not length: near rest a grid uniform in s puts
@@ -52,7 +52,8 @@ def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
     intervals, the end intervals shrink to ramp/RAMP_RESOLUTION (not below RAMP_FLOOR times
     the uniform duration) and grow geometrically by RAMP_GROWTH to the uniform duration.
     The node nearest to each segment joint is moved onto it, so that the jumps of the third
-    path derivative (and of the joint jerk) fall on nodes.
+    path derivative (and of the joint jerk) fall on nodes (dense: the profile's dense map
+    from s to t, _dense's, when already computed).
     """
     T = profile.duration
 
@@ -75,8 +76,7 @@ def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=()):
     s[0], s[-1] = profile.s[0], profile.s[-1]
     s = np.maximum.accumulate(s)
     if len(joints):
-        dense_t = np.linspace(0.0, T, 40 * N + 1)
-        dense_s = np.maximum.accumulate(profile.sample(dense_t)[0])
+        dense_s, dense_t = dense if dense is not None else _dense(profile, N)
         for sj in joints:
             k = int(np.argmin(np.abs(s[1:-1] - sj))) + 1
             if s[k - 1] < sj < s[k + 1]:
@@ -150,9 +150,9 @@ class JerkStart:
                               result=exc.result) from None
         cp = convex.profile
         J = jerk.bound
+        dense_s, dense_t = _dense(cp, N)
         grid, _ = time_grid(cp, N, abs(cp.a[0]) / J, abs(cp.a[-1]) / J,
-                            joints=dyn.path.joints[1:-1])
-        dense_s, dense_t = _dense(cp)
+                            joints=dyn.path.joints[1:-1], dense=(dense_s, dense_t))
         return cls(convex=convex, grid=grid, dense_s=dense_s, dense_t=dense_t)
 
     def times(self, s: np.ndarray) -> np.ndarray:
@@ -160,9 +160,10 @@ class JerkStart:
         return _times(self.dense_s, self.dense_t, s)
 
 
-def _dense(profile):
-    """A dense map from a profile's s to its time: 40 points per interval, (s, t)."""
-    dense_t = np.linspace(0.0, profile.duration, 40 * len(profile.dt) + 1)
+def _dense(profile, N: int | None = None):
+    """A dense map from a profile's s to its time, (s, t): 40 points per interval of N
+    (default: of the profile)."""
+    dense_t = np.linspace(0.0, profile.duration, 40 * (N or len(profile.dt)) + 1)
     return np.maximum.accumulate(profile.sample(dense_t)[0]), dense_t
 
 
