@@ -109,11 +109,30 @@ class Result:
         """Every kind of limit measured on the continuous trajectory (limits.Check), at
         VERIFY_SAMPLES points per interval (fewer where there are more than VERIFY_POINTS
         intervals), the nodes and the switching points."""
-        if self._checked is not None and self._checked[0] is self.profile:
-            return self._checked[1]  # the planner's own last check of this profile
+        own = self._own_check()
+        if own is not None and {k.name for k in every_limit(self.problem.limits)} <= {
+                lim.name for lim in own.limits}:
+            return own  # the planner's own last check of this profile measured them all
         extra = self.info.get("switch_times", ())
         return check_profile(every_limit(self.problem.limits), self.dynamics, self.profile,
                              verify_density(len(self.profile.dt)), extra)
+
+    @cached_property
+    def enforced_check(self):
+        """The enforced limits measured as the verification measures them (limits.Check,
+        the same points): the planner's own check of this profile where it has one (the
+        convex back-off's, of the enforced limits only: the third-order terms that only
+        the unenforced limits need are left to the verification), else the
+        verification."""
+        own = self._own_check()
+        if own is not None and set(self.enforced) <= {lim.name for lim in own.limits}:
+            return own
+        return self.verification
+
+    def _own_check(self):
+        if self._checked is not None and self._checked[0] is self.profile:
+            return self._checked[1]
+        return None
 
     def dense(self) -> dict[str, np.ndarray]:
         """The columns at the verification's times (sorted): what the plots draw (computed
@@ -155,9 +174,15 @@ class Result:
         return self._peaks[f"peak_{limit.summary}_ratio"]
 
     def worst_excess(self) -> float:
-        """The largest relative excess over the limits the method enforces (0 if none)."""
-        ratios = [self.peak_ratio(lim) for lim in self.limits if lim.name in self.enforced]
-        return max([r - 1.0 for r in ratios if r is not None] + [0.0])
+        """The largest relative excess over the limits the method enforces (0 if none), on
+        the verified trajectory (enforced_check)."""
+        chk = self.enforced_check
+        out = [0.0]
+        for lim in chk.limits:
+            if lim.name in self.enforced and lim.bound and not (
+                    lim.order == 3 and self.impulsive_jerk):
+                out.append(chk.peak(lim) / lim.bound - 1.0)
+        return max(out)
 
     def active_constraints(self) -> dict:
         """Which enforced limit is active when: the share of the time each is within

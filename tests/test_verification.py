@@ -102,9 +102,10 @@ def test_jerk_solutions_do_not_chatter(battery, name, J, most):
     assert _sign_changes_on_speed_arcs(r) <= most
 
 
-def test_the_reused_back_off_check_is_the_verification(battery):
-    """The convex planner's last back-off check is the Result's verification (not measured
-    twice): the same points and values as a fresh verification of the same profile."""
+def test_the_reused_back_off_check_is_the_enforced_check(battery):
+    """The convex planner's last back-off check is the Result's enforced_check (not
+    measured twice): the same points and values as the verification of the same profile,
+    which measures every kind of limit on its own."""
     from diamond_ocp.limits import check_profile, every_limit
     from diamond_ocp.result import verify_density
 
@@ -112,8 +113,16 @@ def test_the_reused_back_off_check_is_the_verification(battery):
     assert r._checked is not None and r._checked[0] is r.profile
     fresh = check_profile(every_limit(r.problem.limits), r.dynamics, r.profile,
                           verify_density(len(r.profile.dt)))
-    reused = r.verification
+    reused = r.enforced_check
     assert reused is r._checked[1]
+    assert {lim.name for lim in reused.limits} == set(r.enforced)
+    full = r.verification
+    assert full is not reused and {lim.name for lim in full.limits} == {
+        lim.name for lim in fresh.limits}
     np.testing.assert_array_equal(reused.t, fresh.t)
-    for name, values in fresh.values.items():
-        np.testing.assert_allclose(reused.values[name], values, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(full.t, fresh.t)
+    for name, values in reused.values.items():
+        np.testing.assert_allclose(values, fresh.values[name], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(full.values[name], fresh.values[name], rtol=1e-12, atol=0)
+    assert r.worst_excess() == max([0.0] + [r.peak_ratio(lim) - 1 for lim in r.limits
+                                            if lim.name in r.enforced])

@@ -1,9 +1,9 @@
 """The convex planner: grid, starting guess, NLP solve and the back-off that makes the limits
 hold between the grid nodes (docs/reference.md, "Methods").
 
-After a solve the continuous trajectory is checked with the verification's own check
-(every limit, result.VERIFY_SAMPLES points in time per interval; the Result reuses the last
-one); where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that
+After a solve the continuous trajectory is checked as the verification checks it (the
+enforced limits, result.VERIFY_SAMPLES points in time per interval; the Result reuses the
+last one as its enforced_check); where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that
 limit on that interval are backed off and the NLP is solved again from its solution, at most
 BACKOFF_ROUNDS times. BACKOFF_TOL = 0.2 % keeps a 2.5x margin to the 0.5 % the limits must
 hold to everywhere.
@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from ..coefficients import BASE_FIELDS, Coefficients, PathDynamics, make_grid
-from ..limits import active_limits, check_profile, every_limit
+from ..limits import active_limits, check_profile
 from ..mpvc import check_static, mpvc
 from ..nlp import rows
 from ..nlp.convex import guess_from_nodes
@@ -154,7 +154,7 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
         check = None
         if not sol.status.ok or rounds == BACKOFF_ROUNDS or not backoff:
             break
-        check = check_profile(every_limit(problem.limits), dyn, profile, verify_density(N))
+        check = check_profile(limits, dyn, profile, verify_density(N))
         new = backoff_factors(check, limits, N, factors)
         if new is None:
             break

@@ -75,11 +75,11 @@ def with_fallback(solve):
 
 
 def verified(result, solve_on=None, grid=None):
-    """The result if its verified peaks (Result.verification) keep every enforced limit to
+    """The result if its verified peaks (Result.enforced_check) keep every enforced limit to
     LIMIT_TOL; else, with solve_on, the grid bisected where they do not and solved again
     (LIMIT_ROUNDS times at most); else SolverError with status limits_exceeded."""
     for round_ in range(LIMIT_ROUNDS + 1):
-        chk = result.verification
+        chk = result.enforced_check
         n = len(result.profile.dt)
         worst = np.zeros(n)
         for lim in result.limits:
