@@ -121,13 +121,18 @@ class Result:
     def enforced_check(self):
         """The enforced limits measured as the verification measures them (limits.Check,
         the same points): the planner's own check of this profile where it has one (the
-        convex back-off's, of the enforced limits only: the third-order terms that only
-        the unenforced limits need are left to the verification), else the
-        verification."""
+        convex back-off's), the verification where it was measured, else a check of the
+        enforced limits alone (the third-order terms that only unenforced limits need are
+        left to the verification)."""
         own = self._own_check()
         if own is not None and set(self.enforced) <= {lim.name for lim in own.limits}:
             return own
-        return self.verification
+        if "verification" in self.__dict__:
+            return self.verification
+        limits = [lim for lim in every_limit(self.problem.limits) if lim.name in self.enforced]
+        return check_profile(limits, self.dynamics, self.profile,
+                             verify_density(len(self.profile.dt)),
+                             self.info.get("switch_times", ()))
 
     def _own_check(self):
         if self._checked is not None and self._checked[0] is self.profile:

@@ -126,3 +126,16 @@ def test_the_reused_back_off_check_is_the_enforced_check(battery):
         np.testing.assert_allclose(full.values[name], fresh.values[name], rtol=1e-12, atol=0)
     assert r.worst_excess() == max([0.0] + [r.peak_ratio(lim) - 1 for lim in r.limits
                                             if lim.name in r.enforced])
+
+
+def test_the_enforced_check_measures_as_the_verification(battery):
+    """Without a planner's check (jerk), enforced_check measures the enforced limits alone,
+    at the verification's points: the same values there as the verification's."""
+    r = solve(battery.replace(solver={"tol": None}))
+    enforced = r.enforced_check
+    assert {lim.name for lim in enforced.limits} == set(r.enforced)
+    full = r.verification
+    assert enforced is not full and len(full.limits) > len(enforced.limits)
+    np.testing.assert_array_equal(enforced.t, full.t)
+    for name, values in enforced.values.items():
+        np.testing.assert_allclose(values, full.values[name], rtol=1e-12, atol=0)
