@@ -63,8 +63,9 @@ def test_norm_rows_solve_on_every_grid(battery, planners, N):
     assert abs(rf.traversal_time / ri.traversal_time - 1) < T_TOL, N
 
 
-def _captured_jerk_nlp(problem):
-    """The jerk NLP and its data as the jerk planner builds them (fast pipeline)."""
+def captured_nlp(problem, method: str, option_set: str):
+    """The NLP and its data of the first solve with option_set as the planner of method
+    builds them (fast pipeline)."""
     seen = {}
     real = S.Solvers.solve
 
@@ -74,10 +75,15 @@ def _captured_jerk_nlp(problem):
 
     S.Solvers.solve = spy
     try:
-        Planner(nlp_solver="fast").solve(problem, "jerk")
+        Planner(nlp_solver="fast").solve(problem, method)
     finally:
         S.Solvers.solve = real
-    return seen["jerk"]
+    return seen[option_set]
+
+
+def _captured_jerk_nlp(problem):
+    """The jerk NLP and its data as the jerk planner builds them."""
+    return captured_nlp(problem, "jerk", "jerk")
 
 
 @pytest.mark.parametrize("name", ["battery", "right_to_left", "unequal_heights",

@@ -1,6 +1,7 @@
-"""Warm starts (nlp/warm.py, the fast solver's start from a primal-dual point): the point
-moved onto another grid, the fast solver's multipliers in Ipopt's signs, and a warm-started
-refined solve at the cold solve's optimum in fewer iterations."""
+"""Warm starts (nlp/warm.py, the fast solver's warm start): a solution's unknowns moved onto
+another grid, the fast solver's multipliers in Ipopt's signs, and warm-started refined
+solves (convex and jerk) at the cold solve's optimum in fewer iterations; a failed warm
+start goes on cold."""
 
 import numpy as np
 import pytest
@@ -8,7 +9,6 @@ import pytest
 from diamond_ocp.coefficients import PathDynamics, make_grid
 from diamond_ocp.nlp import fast as F
 from diamond_ocp.nlp import rows
-from diamond_ocp.nlp import solvers as S
 from diamond_ocp.nlp.convex import ConvexNLP
 from diamond_ocp.nlp.ipopt import IpoptSolver
 from diamond_ocp.nlp.solvers import Solvers
@@ -16,9 +16,9 @@ from diamond_ocp.nlp.warm import WarmPoint
 from diamond_ocp.planners import convex as C
 from diamond_ocp.planners import jerk as J
 from diamond_ocp.planners import refine
-from diamond_ocp.plan import Planner
 
 from .conftest import kinds
+from .test_fast import captured_nlp
 
 
 def convex(problem):
@@ -62,28 +62,12 @@ def test_onto_a_refined_grid_the_unknowns_interpolate(battery):
     assert WarmPoint(old, coarse, linear(old, coarse)).onto(new, fine * 1.01) is None
 
 
-def _captured(problem):
-    seen = {}
-    real = S.Solvers.solve
-
-    def spy(self, nlp, data, option_set, max_iter, warm=None, fallback=True):
-        seen.setdefault(option_set, (nlp, data))
-        return real(self, nlp, data, option_set, max_iter, warm, fallback)
-
-    S.Solvers.solve = spy
-    try:
-        Planner().solve(problem)
-    finally:
-        S.Solvers.solve = real
-    return seen["convex"]
-
-
 def test_fast_multipliers_are_ipopts(battery):
     """lam_g of the fast solver in CasADi's signs and units: Ipopt's on the same NLP, on
     the families whose multipliers are unique (the link, the torque rows, the cones inside
     the path; the joint speed is imposed twice, at the nodes and the midpoints, so its
     split between the two is not)."""
-    nlp, data = _captured(convex(battery))
+    nlp, data = captured_nlp(convex(battery), "convex", "convex")
     sf = F.FastSolver().solve(nlp, data, "convex", 400)
     si = IpoptSolver().solve(nlp, data, "convex", 3000)
     for name in ("link", "torque@mid", "torque@node", "cone@mid"):
@@ -102,7 +86,7 @@ def test_a_warm_refined_solve_reaches_the_cold_optimum_in_fewer_iterations(batte
     problem = convex(kinds(battery)[name])
     dyn, solvers = PathDynamics(problem), Solvers()
     grid = make_grid(dyn.path, 200)
-    main, point = C._solve(problem, dyn, solvers, grid)
+    _, point = C._solve(problem, dyn, solvers, grid)
     assert point is not None
     fine = refine.subdivide(grid, np.where(np.arange(200) % 3 == 0, 3, 1))
     cold, _ = C._solve(problem, dyn, solvers, fine)
