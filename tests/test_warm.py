@@ -13,6 +13,7 @@ from diamond_ocp.nlp.convex import ConvexNLP
 from diamond_ocp.nlp.ipopt import IpoptSolver
 from diamond_ocp.nlp.solvers import Solvers
 from diamond_ocp.nlp.warm import WarmPoint
+from diamond_ocp.plan import Planner
 from diamond_ocp.planners import convex as C
 from diamond_ocp.planners import jerk as J
 from diamond_ocp.planners import refine
@@ -131,3 +132,14 @@ def test_a_warm_refined_jerk_solve_reaches_the_cold_optimum_in_fewer_iterations(
     assert cold.nlp_solver == warm.nlp_solver == "fast"
     assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-8, name
     assert warm.iterations < 0.8 * cold.iterations, (name, warm.iterations, cold.iterations)
+
+
+def test_a_barely_binding_jerk_limit_refines_to_the_tolerance(battery):
+    """jerk_max = 1e6 m/s³ on the battery task: from cold starts the fast solver failed on
+    the refined grids (the result was the N = 200 grid's, with a warning, estimate
+    2.9e-3); started warm they converge and the estimate meets solver.tol."""
+    r = Planner().solve(battery.replace(limits={"jerk_max": 1e6}))
+    assert r.nlp_solver == "fast" and r.warnings == (), r.warnings
+    assert r.info["error_estimate"] <= battery.solver.tol
+    assert r.info["final_N"] > 200
+    assert all(a[0] == "fast" for a in r.info["attempts"])
