@@ -23,7 +23,7 @@ loop over ``active_limits(problem.limits)``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -201,7 +201,8 @@ class Check:
 
     t, s: (n,) sample times [s] and path parameters [m]; interval: (n,) the grid interval
     of each sample (−1 where not known); values: per limit name its (n, m) magnitudes in
-    the limit's unit; limits: the limits measured.
+    the limit's unit; limits: the limits measured; state: (coefficients, ṡ, s̈, s⃛) at the
+    samples, which ``extended`` measures more limits from (None where not kept).
     """
 
     t: np.ndarray
@@ -209,6 +210,24 @@ class Check:
     interval: np.ndarray
     values: dict
     limits: tuple
+    state: tuple | None = field(default=None, repr=False, compare=False)
+
+    def extended(self, limits) -> "Check":
+        """This check with every limit of ``limits`` it lacks measured at the same samples
+        (the coefficients' third-order fields are computed on first use), in the order of
+        ``limits`` (then this check's others)."""
+        missing = [lim for lim in limits if lim.name not in self.values]
+        if not missing:
+            return self
+        if self.state is None:
+            raise ValueError("this Check kept no state to measure more limits from")
+        c, sd, sdd, sddd = self.state
+        values = {**self.values, **{lim.name: lim.values(c, sd, sdd, sddd) for lim in missing}}
+        named = {lim.name for lim in limits}
+        order = (*limits, *(lim for lim in self.limits if lim.name not in named))
+        return Check(t=self.t, s=self.s, interval=self.interval,
+                     values={lim.name: values[lim.name] for lim in order},
+                     limits=order, state=self.state)
 
     def ratio(self, limit: Limit) -> np.ndarray:
         """(n, m) value / bound (NaN without a bound)."""
@@ -244,7 +263,7 @@ def measure(limits, c, sd, sdd, sddd=None, t=None, interval=None) -> Check:
                  s=np.asarray(c.s), interval=(np.full(n, -1) if interval is None
                                               else np.asarray(interval)),
                  values={lim.name: lim.values(c, sd, sdd, sddd) for lim in limits},
-                 limits=tuple(limits))
+                 limits=tuple(limits), state=(c, sd, sdd, sddd))
 
 
 def check_profile(limits, dyn, profile, per_interval: int = 8, extra_t=()) -> Check:
@@ -262,6 +281,5 @@ def check_profile(limits, dyn, profile, per_interval: int = 8, extra_t=()) -> Ch
     k_extra = np.clip(np.searchsorted(tn, extra_t, side="right") - 1, 0, len(dt) - 1)
     k = np.concatenate([k_inner, np.minimum(np.arange(len(tn)), len(dt) - 1), k_extra])
     s, sd, sdd, sddd = profile.sample(t)
-    third = any(lim.order == 3 for lim in limits)
-    c = dyn.at(s, third=third)
+    c = dyn.at(s)   # third-order fields on first use (the path jerk needs none)
     return measure(limits, c, sd, sdd, sddd, t=t, interval=k)

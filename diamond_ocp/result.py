@@ -109,10 +109,10 @@ class Result:
         """Every kind of limit measured on the continuous trajectory (limits.Check), at
         VERIFY_SAMPLES points per interval (fewer where there are more than VERIFY_POINTS
         intervals), the nodes and the switching points."""
-        own = self._own_check()
-        if own is not None and {k.name for k in every_limit(self.problem.limits)} <= {
-                lim.name for lim in own.limits}:
-            return own  # the planner's own last check of this profile measured them all
+        own = self.__dict__.get("enforced_check") or self._own_check()
+        if own is not None and own.state is not None:
+            # the same samples: the limits the enforced check lacks measured there
+            return own.extended(every_limit(self.problem.limits))
         extra = self.info.get("switch_times", ())
         return check_profile(every_limit(self.problem.limits), self.dynamics, self.profile,
                              verify_density(len(self.profile.dt)), extra)
