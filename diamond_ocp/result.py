@@ -163,20 +163,34 @@ class Result:
     @property
     def peak_torque_ratio(self) -> float:
         """max |τ_i| / tau_max on the verified trajectory."""
-        return self._peaks["peak_torque_ratio"]
+        return self._ratio_of("torque")
 
     @property
     def peak_velocity_ratio(self) -> float | None:
         """max |θ̇_i| / qd_max on the verified trajectory (None without qd_max)."""
-        return self._peaks["peak_velocity_ratio"]
+        return self._ratio_of("joint_speed")
 
     @property
     def peak_jerk_ratio(self) -> float | None:
         """max |s⃛| / jerk_max on the verified trajectory (None without jerk_max)."""
-        return self._peaks["peak_jerk_ratio"]
+        return self._ratio_of("jerk")
 
     def peak_ratio(self, limit) -> float | None:
-        return self._peaks[f"peak_{limit.summary}_ratio"]
+        """The verified peak of ``limit`` over its bound (None without a bound): from the
+        enforced check where the limit is enforced and the verification of every kind was
+        not needed yet, else from the verification."""
+        if not limit.bound:
+            return None
+        chk = self.enforced_check if "verification" not in self.__dict__ else None
+        if chk is None or limit.name not in chk.values:
+            return self._peaks[f"peak_{limit.summary}_ratio"]
+        if limit.order == 3 and self.impulsive_jerk:
+            return None
+        return chk.peak(limit) / limit.bound
+
+    def _ratio_of(self, name: str) -> float | None:
+        return self.peak_ratio(next(k for k in every_limit(self.problem.limits)
+                                    if k.name == name))
 
     def worst_excess(self) -> float:
         """The largest relative excess over the limits the method enforces (0 if none), on

@@ -139,3 +139,18 @@ def test_the_enforced_check_measures_as_the_verification(battery):
     np.testing.assert_array_equal(enforced.t, full.t)
     for name, values in enforced.values.items():
         np.testing.assert_allclose(values, full.values[name], rtol=1e-12, atol=0)
+
+
+def test_peak_ratios_before_and_after_the_full_verification(battery):
+    """The enforced limits' peak ratios read from the planner's check (before the
+    verification of every kind exists) are the verification's; an unenforced limit (the
+    path jerk under convex) is measured by the verification."""
+    r = solve(battery.replace(solver={"method": "convex"}))
+    assert "verification" not in r.__dict__
+    early = (r.peak_torque_ratio, r.peak_velocity_ratio)
+    assert "verification" not in r.__dict__          # the enforced check sufficed
+    jerk = r.peak_jerk_ratio                          # not enforced: the verification
+    assert "verification" in r.__dict__ and jerk is not None and jerk > 0
+    s = r.summary()
+    assert early == (s["peak_torque_ratio"], s["peak_velocity_ratio"])
+    assert jerk == s["peak_jerk_ratio"]

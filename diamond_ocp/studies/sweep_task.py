@@ -79,9 +79,12 @@ def run_task(base: Mapping[str, Any], index: int, values: Mapping[str, float],
     except Exception as exc:  # a bug: keep the sweep going, say so in the row
         row.update(status=ERROR, message=f"{type(exc).__name__}: {exc}")
         return row
-    s = result.summary()
-    row.update(status=s["status"], traversal_time=s["traversal_time"],
-               solve_time=s["solve_time"], iterations=s["iterations"], message=s["message"])
+    # the Result's own figures (not its summary: the peaks of the enforced limits come
+    # from the planner's check, without measuring every other kind)
+    row.update(status=result.status.value, traversal_time=result.traversal_time,
+               solve_time=result.solve_time, iterations=result.iterations,
+               message=result.message)
     for k in ("peak_torque_ratio", "peak_velocity_ratio", "peak_jerk_ratio"):
-        row[k] = math.nan if s[k] is None else s[k]
+        v = getattr(result, k)
+        row[k] = math.nan if v is None else v
     return row
