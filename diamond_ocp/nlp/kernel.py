@@ -56,17 +56,32 @@ typedef struct {
     double *dv, *dy, *dw, *dgap, *mu;
     double pivot_rel, refine_tol, slack_move;
     long long refine;
-    /* gather plans (fast._Plans): the contributions to each target of a sum, in the order
-       of the scatter-add they replace, so that every sum is the same sequence of additions
-       (the same bits) but accumulates in a register: a scatter-add onto repeated indices
-       waits for its previous store at every term. buf holds the H, J, P values of every
-       block (J[b], H[b], P[b] point into it). */
-    const long long *kg_ptr, *kg_src;          /* band entries (size + 1): buf indices */
-    const long long *xg_ptr, *xg_src, *xg_row;  /* unknowns (n_x + 1): J entries, their rows */
-    const long long *rg_ptr, *rg_src, *rg_col;  /* rows (n_g + 1): J entries, their unknowns */
+    /* gather plans (fast._KKT.plans): the contributions to each target of a sum, in the
+       order of the scatter-add they replace, so that every sum is the same sequence of
+       additions (the same bits) but accumulates in a register: a scatter-add onto repeated
+       indices waits for its previous store at every term. The targets come in groups of
+       the same number of terms: grp holds (count, targets) per group (ngrp of them), tgt
+       the targets, then the terms of each target one after the other. buf holds the H, J,
+       P values of every block (J[b], H[b], P[b] point into it). */
+    const long long *kg_grp, *kg_tgt, *kg_src;          /* band entries: buf indices */
+    const long long *xg_grp, *xg_tgt, *xg_src, *xg_row;  /* unknowns: J entries, their rows */
+    const long long *rg_grp, *rg_tgt, *rg_src, *rg_col;  /* rows: J entries, their unknowns */
     const double *buf;
     double *P[NB];
+    long long kg_ngrp, xg_ngrp, rg_ngrp;
+    /* the pairs of each block in runs of the same row r and first nonzero p (the pairs are
+       ordered so): run_r, run_p, run_n (the run's length) for nrun runs */
+    const long long *run_r[NB], *run_p[NB], *run_n[NB];
+    long long nrun[NB];
 } WS;
+
+/* the gathers' inner sums with the term count N a compile-time constant (the cases of
+   GATHER_CASES, else a loop): unrolled, they have no branch per term, and the targets of a
+   group follow each other without mispredicted loop exits */
+#define GATHER_UNROLL _Pragma("GCC unroll 48")
+#define GATHER_CASES(X) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11) X(12) \
+    X(13) X(14) X(15) X(16) X(17) X(18) X(19) X(20) X(21) X(22) X(23) X(24) X(25) X(26) \
+    X(27) X(28) X(29) X(30) X(31) X(32) X(33) X(34) X(35) X(36) X(37) X(38) X(39) X(40)
 
 int band_ldl(long long n, long long m, double* A, const double* tiny, long long* neg);
 typedef int (*colfun)(long long, const double**, const long long*, double**, const long long*);
@@ -131,15 +146,20 @@ int ws_evaluate(WS* s, const double* x, double* g, double* f, int derivs, int he
             }
         }
         {
-            const long long* restrict ptr = s->xg_ptr;
+            const long long* restrict grp = s->xg_grp;
+            const long long* restrict tgt = s->xg_tgt;
             const long long* restrict src = s->xg_src;
             const long long* restrict xr = s->xg_row;
             const double* restrict buf = s->buf;
             const double* restrict y = s->y;
-            for (j = 0; j < s->n_x; ++j) {
-                double t = 0.0;
-                for (k = ptr[j]; k < ptr[j + 1]; ++k) t += buf[src[k]] * y[xr[k]];
-                Jty[j] = t;
+            long long g, e, q = 0;
+            for (g = 0; g < s->xg_ngrp; ++g) {
+                long long n = grp[2 * g], ne = grp[2 * g + 1];
+                for (e = 0; e < ne; ++e, ++tgt, q += n) {
+                    double t = 0.0;
+                    for (k = q; k < q + n; ++k) t += buf[src[k]] * y[xr[k]];
+                    Jty[*tgt] = t;
+                }
             }
         }
         for (k = 0; k < s->nterm; ++k)
@@ -228,7 +248,106 @@ long long ws_update(WS* s, double ap, double ay, double ad, double mu, double cl
     return moved;
 }
 void band_solve(long long n, long long m, const double* A, double* b);
-void band_matvec(long long n, long long m, const double* A, const double* x, double* y);
+
+/* pivot floors: tiny[i] = rel times the largest entry of row i (its band row and the band
+   column below it; a maximum, in any order; the entries outside the matrix, t > i, are
+   zero), and A = K, in one pass over K. Returns 1 if K holds NaN or inf. With m a
+   compile-time constant (the cases below, as band_ldl's) the rows unroll fully. */
+static inline __attribute__((always_inline)) int floor_copy_m(
+    long long n, const long long m, const double* restrict K, double* restrict A,
+    double* restrict tiny, double rel)
+{
+    long long i, t, w = m + 1;
+    int bad = 0;
+    for (i = 0; i < n; ++i) {
+        const double* restrict Ki = K + i * w;
+        double* restrict Ai = A + i * w;
+        double ti = 0.0;
+        BAND_UNROLL for (t = 0; t <= m; ++t) Ai[t] = Ki[t];
+        if (i >= m && i + m < n) {
+            BAND_UNROLL for (t = 0; t <= m; ++t) {
+                double a = fabs(Ki[t]);
+                bad |= !isfinite(a);
+                ti = a > ti ? a : ti;
+            }
+            BAND_UNROLL for (t = 1; t <= m; ++t) {
+                double a = fabs(K[(i + t) * w + t]);
+                ti = a > ti ? a : ti;
+            }
+        } else {
+            for (t = 0; t <= m && t <= i; ++t) {
+                double a = fabs(Ki[t]);
+                bad |= !isfinite(a);
+                ti = a > ti ? a : ti;
+            }
+            for (t = 1; t <= m && i + t < n; ++t) {
+                double a = fabs(K[(i + t) * w + t]);
+                ti = a > ti ? a : ti;
+            }
+        }
+        tiny[i] = ti * rel;
+    }
+    return bad;
+}
+
+static int floor_copy_any(long long n, long long m, const double* K, double* A, double* tiny,
+                          double rel)
+{
+    return floor_copy_m(n, m, K, A, tiny, rel);
+}
+
+static int floor_copy(long long n, long long m, const double* K, double* A, double* tiny,
+                      double rel)
+{
+#define FLOOR_CASE(M) case M: return floor_copy_m(n, M, K, A, tiny, rel);
+    switch (m) {
+    BAND_CASES(FLOOR_CASE)
+    default: return floor_copy_any(n, m, K, A, tiny, rel);
+    }
+}
+
+/* res = rhs - K x for the symmetric band matrix K; returns max |res|. Each y_i = (K x)_i is
+   band_matvec's sum in its order (the diagonal, the band row, then the column below), but
+   accumulated in a register instead of scattered into y. */
+static inline __attribute__((always_inline)) double band_residual_m(
+    long long n, const long long m, const double* restrict K, const double* restrict x,
+    const double* restrict rhs, double* restrict res)
+{
+    long long i, t, w = m + 1;
+    double err = 0.0;
+    for (i = 0; i < n; ++i) {
+        const double* restrict Ki = K + i * w;
+        double y = 0.0;
+        y += Ki[0] * x[i];
+        if (i >= m && i + m < n) {
+            BAND_UNROLL for (t = 1; t <= m; ++t) y += Ki[t] * x[i - t];
+            BAND_UNROLL for (t = 1; t <= m; ++t) y += K[(i + t) * w + t] * x[i + t];
+        } else {
+            for (t = 1; t <= m && t <= i; ++t) y += Ki[t] * x[i - t];
+            for (t = 1; t <= m && i + t < n; ++t) y += K[(i + t) * w + t] * x[i + t];
+        }
+        y = rhs[i] - y;
+        res[i] = y;
+        if (fabs(y) > err) err = fabs(y);
+    }
+    return err;
+}
+
+static double band_residual_any(long long n, long long m, const double* K, const double* x,
+                                const double* rhs, double* res)
+{
+    return band_residual_m(n, m, K, x, rhs, res);
+}
+
+static double band_residual(long long n, long long m, const double* K, const double* x,
+                            const double* rhs, double* res)
+{
+#define RESIDUAL_CASE(M) case M: return band_residual_m(n, M, K, x, rhs, res);
+    switch (m) {
+    BAND_CASES(RESIDUAL_CASE)
+    default: return band_residual_any(n, m, K, x, rhs, res);
+    }
+}
 
 /* sig = sum over bound terms of w/gap; the inequality weights; the band matrix K; its
    factorisation A. Returns the factorisation's status; *neg its negative pivots. */
@@ -236,7 +355,7 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
 {
     /* locals for every pointer: the stores into K would otherwise make the compiler reload
        the struct's fields in every iteration (they might alias) */
-    long long i, k, b, t, c, w = s->m + 1, size = s->n_kkt * w;
+    long long i, k, b, t, c;
     long long nterm = s->nterm, n_x = s->n_x, n_g = s->n_g, n_kkt = s->n_kkt, m = s->m;
     const long long* restrict idx = s->idx;
     const unsigned char* restrict ineq = s->ineq;
@@ -266,30 +385,48 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
     for (b = 0; b < s->nb; ++b) {
         long long nc = s->ncopy[b], R = s->R[b], nJ = s->nnzJ[b], np_ = s->npair[b];
         const long long* restrict row = s->row[b];
-        const long long* restrict pp = s->pp[b];
         const long long* restrict pq = s->pq[b];
-        const long long* restrict pr = s->pr[b];
         const double* restrict J = s->J[b];
         double* restrict Drow = s->Drow[b];
         double* restrict P = s->P[b];
         for (k = 0; k < nc * R; ++k) Drow[k] = D[row[k]];
-        for (c = 0; c < nc; ++c) {
-            const double* restrict Jc = J + c * nJ;
-            const double* restrict Dc = Drow + c * R;
-            double* restrict Pc = P + c * np_;
-            for (t = 0; t < np_; ++t) Pc[t] = Dc[pr[t]] * Jc[pp[t]] * Jc[pq[t]];
+        /* P[t] = D[pr[t]] J[pp[t]] J[pq[t]], the product (D J_p) J_q formed once per run
+           of the same row and p */
+        {
+            const long long* restrict run_r = s->run_r[b];
+            const long long* restrict run_p = s->run_p[b];
+            const long long* restrict run_n = s->run_n[b];
+            long long u, nrun = s->nrun[b];
+            for (c = 0; c < nc; ++c) {
+                const double* restrict Jc = J + c * nJ;
+                const double* restrict Dc = Drow + c * R;
+                double* restrict Pc = P + c * np_;
+                for (u = 0, t = 0; u < nrun; ++u) {
+                    double dp = Dc[run_r[u]] * Jc[run_p[u]];
+                    long long t1 = t + run_n[u];
+                    for (; t < t1; ++t) Pc[t] = dp * Jc[pq[t]];
+                }
+            }
         }
     }
-    {   /* K[p] = 0 + its H, J_E, J_I^T D J_I terms in the order of the block scatters */
-        const long long* restrict ptr = s->kg_ptr;
+    {   /* K[p] = 0 + its H, J_E, J_I^T D J_I terms in the order of the block scatters; the
+           entries without terms (most of the band) are 0 from the allocation and never
+           written (the diagonal, which is added to below, is always in the plan) */
+        const long long* restrict grp = s->kg_grp;
+        const long long* restrict tgt = s->kg_tgt;
         const long long* restrict src = s->kg_src;
         const double* restrict buf = s->buf;
-        for (i = 0; i < size; ++i) {
-            double a = 0.0;
-            for (k = ptr[i]; k < ptr[i + 1]; ++k) a += buf[src[k]];
-            K[i] = a;
+        long long g, e;
+        for (g = 0; g < s->kg_ngrp; ++g) {
+            long long n = grp[2 * g], ne = grp[2 * g + 1];
+#define K_SUM(N) { double a = 0.0; GATHER_UNROLL for (k = 0; k < (N); ++k) a += buf[src[k]]; \
+                   K[*tgt] = a; }
+#define K_CASE(N) case N: for (e = 0; e < ne; ++e, ++tgt, src += N) K_SUM(N) break;
+            switch (n) {
+            GATHER_CASES(K_CASE)
+            default: for (e = 0; e < ne; ++e, ++tgt, src += n) K_SUM(n)
+            }
         }
-        K[size] = 0.0;
     }
     {
         const long long* restrict df = s->diag_free;
@@ -298,28 +435,7 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
         for (k = 0; k < s->n_fixed; ++k) K[s->diag_fixed[k]] = 1.0;
         for (k = 0; k < s->n_e; ++k) K[s->diag_e[k]] -= delta_c;
     }
-    /* pivot floors: pivot_rel times the largest entry of each row (its band row and the
-       band column below it; a maximum, in any order); the entries outside the matrix
-       (t > i) are zero */
-    {
-        int bad = 0;
-        for (i = 0; i < n_kkt; ++i) {
-            const double* restrict Ki = K + i * w;
-            double ti = 0.0;
-            for (t = 0; t <= m && t <= i; ++t) {
-                double a = fabs(Ki[t]);
-                if (!isfinite(a)) bad = 1;
-                if (a > ti) ti = a;
-            }
-            for (t = 1; t <= m && i + t < n_kkt; ++t) {
-                double a = fabs(K[(i + t) * w + t]);
-                if (a > ti) ti = a;
-            }
-            tiny[i] = ti * s->pivot_rel;
-        }
-        if (bad) return -2;   /* NaN or inf in K */
-    }
-    memcpy(s->A, K, size * sizeof(double));
+    if (floor_copy(n_kkt, m, K, s->A, tiny, s->pivot_rel)) return -2;   /* NaN or inf in K */
     return band_ldl(n_kkt, m, s->A, tiny, neg);
 }
 
@@ -365,14 +481,24 @@ void ws_direction(WS* s, int use_c)
     for (i = 0; i < n_g; ++i)
         tg[i] = ineq[i] ? D[i] * (-c[i] + (y[i] + rb[n_x + i]) * inv_sig_s[i]) : 0.0;
     {
-        const long long* restrict ptr = s->xg_ptr;
+        const long long* restrict grp = s->xg_grp;
+        const long long* restrict tgt = s->xg_tgt;
         const long long* restrict src = s->xg_src;
         const long long* restrict xr = s->xg_row;
         const double* restrict buf = s->buf;
-        for (i = 0; i < n_x; ++i) {
-            double t = rb[i] - s->grad[i] - s->Jty[i];
-            for (k = ptr[i]; k < ptr[i + 1]; ++k) t += buf[src[k]] * tg[xr[k]];
-            tx[i] = t;
+        const double* restrict grad = s->grad;
+        const double* restrict Jty = s->Jty;
+        long long g, e;
+        for (g = 0; g < s->xg_ngrp; ++g) {
+            long long n = grp[2 * g], ne = grp[2 * g + 1];
+#define TX_SUM(N) { long long j = *tgt; double t = rb[j] - grad[j] - Jty[j]; \
+                    GATHER_UNROLL for (k = 0; k < (N); ++k) t += buf[src[k]] * tg[xr[k]]; \
+                    tx[j] = t; }
+#define TX_CASE(N) case N: for (e = 0; e < ne; ++e, ++tgt, src += N, xr += N) TX_SUM(N) break;
+            switch (n) {
+            GATHER_CASES(TX_CASE)
+            default: for (e = 0; e < ne; ++e, ++tgt, src += n, xr += n) TX_SUM(n)
+            }
         }
     }
     for (i = 0; i < n_x; ++i) rhs[pos_x[i]] = fixed[i] ? 0.0 : tx[i];
@@ -384,12 +510,7 @@ void ws_direction(WS* s, int use_c)
     memcpy(sol, rhs, n_kkt * sizeof(double));
     band_solve(n_kkt, s->m, s->A, sol);
     for (r = 0; r < s->refine; ++r) {
-        band_matvec(n_kkt, s->m, s->K, sol, res);
-        err = 0.0;
-        for (i = 0; i < n_kkt; ++i) {
-            res[i] = rhs[i] - res[i];
-            if (fabs(res[i]) > err) err = fabs(res[i]);
-        }
+        err = band_residual(n_kkt, s->m, s->K, sol, rhs, res);
         if (!(err > scale)) break;
         band_solve(n_kkt, s->m, s->A, res);
         for (i = 0; i < n_kkt; ++i) sol[i] += res[i];
@@ -397,14 +518,22 @@ void ws_direction(WS* s, int use_c)
     for (i = 0; i < n_x; ++i) dv[i] = fixed[i] ? 0.0 : sol[pos_x[i]];
     /* J dx into dy, then the multipliers and slacks of every row */
     {
-        const long long* restrict ptr = s->rg_ptr;
+        const long long* restrict grp = s->rg_grp;
+        const long long* restrict tgt = s->rg_tgt;
         const long long* restrict src = s->rg_src;
         const long long* restrict rc = s->rg_col;
         const double* restrict buf = s->buf;
-        for (i = 0; i < n_g; ++i) {
-            double t = 0.0;
-            for (k = ptr[i]; k < ptr[i + 1]; ++k) t += buf[src[k]] * dv[rc[k]];
-            dy[i] = t;
+        long long g, e;
+        for (g = 0; g < s->rg_ngrp; ++g) {
+            long long n = grp[2 * g], ne = grp[2 * g + 1];
+#define JU_SUM(N) { double t = 0.0; \
+                    GATHER_UNROLL for (k = 0; k < (N); ++k) t += buf[src[k]] * dv[rc[k]]; \
+                    dy[*tgt] = t; }
+#define JU_CASE(N) case N: for (e = 0; e < ne; ++e, ++tgt, src += N, rc += N) JU_SUM(N) break;
+            switch (n) {
+            GATHER_CASES(JU_CASE)
+            default: for (e = 0; e < ne; ++e, ++tgt, src += n, rc += n) JU_SUM(n)
+            }
         }
     }
     for (i = 0; i < n_g; ++i) {
@@ -483,7 +612,7 @@ void ws_mehrotra(WS* s, double tau_min, double tau_max, double* ap, double* ad)
     mu_aff = ws_mean(mu, nterm);
     sigma = mu0 > 0 ? pow(mu_aff / mu0, 3.0) : 0.0;
     for (k = 0; k < nterm; ++k) mu[k] = sigma * mu0 - dgap[k] * dw[k];
-    ws_direction(s, 0);
+    ws_direction(s, 1);   /* c: the residuals the affine direction computed (same point) */
     tau = 1.0 - mu0;
     if (!(tau > tau_min)) tau = tau_min;   /* max(TAU_MIN, 1 - mu) */
     if (tau_max < tau) tau = tau_max;      /* min(., TAU_MAX) */
@@ -506,8 +635,9 @@ void ws_alphas(WS* s, double tau, double* ap, double* ad)
 
 _PTR_FIELDS = ("idx", "sgn", "pos_x", "pos_e", "free_idx", "diag_free", "diag_fixed",
                "diag_e")
-_PLAN_FIELDS = ("kg_ptr", "kg_src", "xg_ptr", "xg_src", "xg_row", "rg_ptr", "rg_src",
-                "rg_col")
+_PLAN_FIELDS = ("kg_grp", "kg_tgt", "kg_src", "xg_grp", "xg_tgt", "xg_src", "xg_row",
+                "rg_grp", "rg_tgt", "rg_src", "rg_col")
+_RUN_PTRS = ("run_r", "run_p", "run_n")
 _BLOCK_PTRS = ("J_row", "J_var", "row", "flatH", "flatE", "flatP", "pp", "pq", "pr")
 _BLOCK_FUNS = ("fj", "fo", "fh")
 _BLOCK_SIZES = ("ncopy", "R", "nnzJ", "nnzH", "npair")
@@ -539,7 +669,10 @@ class Workspace(ctypes.Structure):
                 + [("pivot_rel", ctypes.c_double), ("refine_tol", ctypes.c_double),
                    ("slack_move", ctypes.c_double), ("refine", _L)]
                 + [(k, _P) for k in _PLAN_FIELDS + ("buf",)]
-                + [("P", _P * MAX_BLOCKS)])
+                + [("P", _P * MAX_BLOCKS)]
+                + [(k, _L) for k in ("kg_ngrp", "xg_ngrp", "rg_ngrp")]
+                + [(k, _P * MAX_BLOCKS) for k in _RUN_PTRS]
+                + [("nrun", _L * MAX_BLOCKS)])
 
 
 @lru_cache(maxsize=1)
@@ -613,6 +746,14 @@ def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: floa
             getattr(ws, k)[b] = ptr(blk[k], np.int64) if blk[k] is not None else 0
         for k in _BLOCK_FUNS:
             getattr(ws, k)[b] = blk[k] or 0
+        # the runs of the pairs with the same row and first nonzero (ws_prepare)
+        r, p = np.asarray(blk["pr"]), np.asarray(blk["pp"])
+        start = np.flatnonzero(np.r_[True, (r[1:] != r[:-1]) | (p[1:] != p[:-1])]) \
+            if r.size else np.zeros(0, dtype=np.int64)
+        run_n = np.diff(np.r_[start, r.size])
+        for k, a in zip(_RUN_PTRS, (r[start], p[start], run_n)):
+            getattr(ws, k)[b] = ptr(a, np.int64)
+        ws.nrun[b] = len(start)
         for k in ("J", "H", "Drow", "P") + _BLOCK_DATA:
             a = blk[k]
             if a is None:
@@ -632,6 +773,8 @@ def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: floa
         setattr(ws, k, a.ctypes.data)
     for k in _PLAN_FIELDS:
         setattr(ws, k, ptr(arrays[k], np.int64))
+    for k in ("kg", "xg", "rg"):
+        setattr(ws, k + "_ngrp", len(arrays[k + "_grp"]) // 2)
     buf = arrays["buf"]
     assert buf.flags.c_contiguous and buf.dtype == np.float64
     keep.append(buf)
