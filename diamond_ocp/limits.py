@@ -24,6 +24,7 @@ loop over ``active_limits(problem.limits)``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
@@ -250,10 +251,21 @@ class Check:
         """Largest value/bound per grid interval and row, (n_intervals, m); 0 where no
         sample fell into an interval."""
         out = np.zeros((n_intervals, limit.m))
-        k = self.interval
-        ok = k >= 0
-        np.maximum.at(out, k[ok], self.ratio(limit)[ok])
+        take, starts, intervals = self._by_interval
+        if len(take):
+            out[intervals] = np.maximum.reduceat(self.ratio(limit)[take], starts, axis=0)
         return out
+
+    @cached_property
+    def _by_interval(self):
+        """The samples with a known interval sorted by it, where each interval's run
+        starts, and the intervals: the grouping of per_interval (np.maximum.at, by one
+        sort)."""
+        k = np.asarray(self.interval)
+        take = np.flatnonzero(k >= 0)
+        take = take[np.argsort(k[take], kind="stable")]
+        starts = np.flatnonzero(np.r_[True, np.diff(k[take]) != 0]) if len(take) else take
+        return take, starts, k[take][starts]
 
 
 def measure(limits, c, sd, sdd, sddd=None, t=None, interval=None) -> Check:

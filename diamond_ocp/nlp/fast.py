@@ -126,6 +126,10 @@ class _Blocks:
                          for v in d["objective_grad"].sparsity_out(1).get_triplet())
                 it["G_var"] = np.ascontiguousarray(blk.var[gr].T)
             it["rows_buf"] = np.zeros(it["row"].shape)
+            flat = it["J_row"].ravel()
+            order = np.argsort(flat, kind="stable")
+            starts = np.flatnonzero(np.r_[True, np.diff(flat[order]) != 0])
+            it["row_groups"] = (order, starts, flat[order][starts])
             self.items.append(it)
 
 
@@ -293,7 +297,10 @@ class _Eval:
         d_f = min(1.0, SCALING_GRADIENT / gmax) if gmax > 0 else 1.0
         rmax = np.zeros(self.n_g)
         for it, J in zip(self.blocks.items, jac):
-            np.maximum.at(rmax, it["J_row"].ravel(), np.abs(J).ravel())
+            # the largest |J| of each of the block's rows (no other block has them), from
+            # the Jacobian entries grouped by row once per structure
+            order, starts, rows = it["row_groups"]
+            rmax[rows] = np.maximum.reduceat(np.abs(J).ravel()[order], starts)
         d_g = np.where(rmax > SCALING_GRADIENT, SCALING_GRADIENT / np.maximum(rmax, 1e-300),
                        1.0)
         self.set_scale(d_f, d_g)
@@ -416,7 +423,7 @@ class FastSolver:
         # undetermined)
         depends = np.zeros(nlp.n_g, dtype=bool)
         for it in blocks.items:
-            np.logical_or.at(depends, it["J_row"].ravel(), ~fixed[it["J_var"]].ravel())
+            depends[it["J_row"].ravel()[~fixed[it["J_var"]].ravel()]] = True
         eq = np.isfinite(data.lbg) & (data.lbg == data.ubg) & depends
         ineq = ~eq & (np.isfinite(data.lbg) | np.isfinite(data.ubg)) & depends
         kkt = self._kkt(blocks, eq, ineq, fixed)
