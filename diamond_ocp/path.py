@@ -66,9 +66,14 @@ class Segment:
         return out
 
 
+# The system of eq. 14 for (a5, a4, a3) is [[s1², s1, 1], [5 s1², 4 s1, 3], [10 s1², 6 s1, 3]]
+# times them: M (a5 s1², a4 s1, a3) with the constant M below (determinant −1), so its
+# inverse (integer) solves it for every s1.
+_M_INV = np.linalg.inv(np.array([[1.0, 1.0, 1.0], [5.0, 4.0, 3.0], [10.0, 6.0, 3.0]])).round()
+
+
 def corner_polynomials(x1: float, y1: float, s1: float, second: bool):
     """Coefficients (a_0..a_5), (b_0..b_5) of the corner in its local frame (eq. 13–14)."""
-    A = np.array([[s1**2, s1, 1.0], [5 * s1**2, 4 * s1, 3.0], [10 * s1**2, 6 * s1, 3.0]])
     if not second:
         c = np.array([x1 / s1**3, 1 / s1**2, 0.0])
         d = np.array([(y1 - s1) / s1**3, -1 / s1**2, 0.0])
@@ -81,15 +86,26 @@ def corner_polynomials(x1: float, y1: float, s1: float, second: bool):
         a = np.zeros(6)
         b = np.zeros(6)
         a[1] = 1.0
-    a[5], a[4], a[3] = np.linalg.solve(A, c)
-    b[5], b[4], b[3] = np.linalg.solve(A, d)
+    y = _M_INV @ np.stack([c, d], axis=1)   # (a5 s1², a4 s1, a3) and the same of b
+    a[5], a[4], a[3] = y[0, 0] / s1**2, y[1, 0] / s1, y[2, 0]
+    b[5], b[4], b[3] = y[0, 1] / s1**2, y[1, 1] / s1, y[2, 1]
     return a, b
 
 
+_DERIVATIVE = np.arange(1.0, 6.0)   # d/du of a quintic: coefficient k + 1 times (k + 1)
+
+
 def _arc_length(a: np.ndarray, b: np.ndarray, s1: float) -> float:
+    """The length of the corner curve (a, b quintics in u) over [0, s1], Gauss–Legendre.
+    (Horner on the nodes by hand: this runs ~10 times per corner of every new path, and
+    numpy.polynomial's calls cost ~10x the arithmetic.)"""
     u = 0.5 * s1 * (_GL_NODES + 1.0)
-    da = np.polynomial.polynomial.polyval(u, np.polynomial.polynomial.polyder(a))
-    db = np.polynomial.polynomial.polyval(u, np.polynomial.polynomial.polyder(b))
+    ca, cb = a[1:] * _DERIVATIVE, b[1:] * _DERIVATIVE
+    da = np.full_like(u, ca[4])
+    db = np.full_like(u, cb[4])
+    for k in (3, 2, 1, 0):
+        da = da * u + ca[k]
+        db = db * u + cb[k]
     return 0.5 * s1 * float(np.dot(_GL_WEIGHTS, np.hypot(da, db)))
 
 
