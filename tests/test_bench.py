@@ -44,9 +44,9 @@ def test_files_and_sections(quick):
     out, rep = quick
     assert {p.name for p in out.iterdir()} == {"bench.json", "bench.md", "bench_accuracy.png"}
     assert (out / "bench_accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    for key in ("machine", "reference", "new_task", "methods", "saving", "accuracy",
-                "time_to_accuracy", "scaling", "memory", "breakdown", "sweeps", "cold_start",
-                "first_run", "targets", "bench_time"):
+    for key in ("machine", "reference", "new_task", "methods", "refinement_cost", "saving",
+                "accuracy", "time_to_accuracy", "scaling", "memory", "breakdown", "sweeps",
+                "cold_start", "first_run", "targets", "bench_time"):
         assert key in rep, key
     m = rep["machine"]
     assert m["platform"] and m["cpus"] >= 1 and m["python"]
@@ -78,6 +78,11 @@ def test_the_same_n_targets_use_the_grid_alone(quick):
         assert "solver.tol = null" in targets[key]["target"]
         assert "final N" in targets[key]["note"], key
     assert rows["convex_repeat_fixed_grid/fast"]["final_N"] == rep["N"]
+    for method in ("convex", "jerk"):
+        paired = rep["refinement_cost"][method]
+        assert paired["pairs"] == len(paired["ratios"]) >= 1
+        assert paired["min"] <= paired["median"] <= paired["max"]
+        assert targets[f"refinement_cost_{method}"]["value"] == paired["median"]
 
 
 def test_the_target_check_can_fail():

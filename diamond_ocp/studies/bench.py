@@ -526,14 +526,20 @@ def targets(rep: dict) -> list[dict]:
     for method, row in (("convex", conv), ("jerk", jerk)):
         fixed = rows.get(f"{method}_new_fixed_grid/fast")
         f = _value(fixed, "median")
-        cost = None if row is None or f is None else row["median"] / f
+        series = None if row is None or f is None else row["median"] / f
+        paired = (rep.get("refinement_cost") or {}).get(method)
+        cost = paired["median"] if paired else series
+        note = [] if row is None or row.get("final_N") is None else [f"final N {row['final_N']}"]
+        if paired:
+            note.append(f"median of {paired['pairs']} paired tasks ({paired['min']:.2f}–"
+                        f"{paired['max']:.2f}×); the two series' medians: "
+                        + ("—" if series is None else f"{series:.2f}×"))
         out.append(target(
             f"refinement_cost_{method}", f"{method} new task to solver.tol, in single "
             f"N = {N} solves (the refinement's cost)", cost, 3.0, "×",
             reason=("solver.tol is null: no refinement" if rep["solver"]["tol"] is None
                     else (method == "jerk" and no_jerk) or "not measured"),
-            note="" if row is None or row.get("final_N") is None
-            else f"final N {row['final_N']}"))
+            note="; ".join(note)))
     tta = rep["time_to_accuracy"]
     cv, tc = tta["convex"], tta["toppra_collocation"]
     note = ""
@@ -666,6 +672,31 @@ class Bench:
                 fast["T_rel_diff_vs_ipopt"] = r["T_rel_diff_vs_ipopt"] = max(diff)
                 fast["speedup_vs_ipopt"] = r["median"] / fast["median"]
         return rows
+
+    def refinement_cost(self) -> dict:
+        """The refinement's cost, paired: each new task solved as configured and on its
+        N-interval grid alone, one right after the other, and the median over the tasks
+        of the ratio of the two times (the ratio of two series' medians measured minutes
+        apart moved by up to 25 % between runs on this shared machine)."""
+        if self.problem.solver.tol is None:
+            return {}
+        out = {}
+        for method in ("convex", "jerk"):
+            if method == "jerk" and not self.has_jerk:
+                continue
+            _say(f"refinement cost, {method}, paired")
+            base = self.nojerk if method == "convex" else self.problem
+            self.solve("fast", base, method)
+            self.solve("fast", fixed_grid(base), method)
+            ratios = []
+            for q in self.tasks[method]:
+                (t_ref,), _ = time_calls(lambda p: self.solve("fast", p, method), [q])
+                (t_fix,), _ = time_calls(lambda p: self.solve("fast", p, method),
+                                         [fixed_grid(q)])
+                ratios.append(t_ref / t_fix)
+            out[method] = {"pairs": len(ratios), "median": _median(ratios),
+                           "min": min(ratios), "max": max(ratios), "ratios": ratios}
+        return out
 
     def fixed_grid_rows(self) -> list[dict]:
         """The new-task rows on the N-interval grid alone (solver.tol = null: no
@@ -888,6 +919,8 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, N: int = BENCH_N) 
             bench.references()
         with clock("new_task"):
             new_rows = bench.new_task_rows()
+        with clock("refinement_cost"):
+            refinement = bench.refinement_cost()
         with clock("methods"):
             methods = bench.method_table(new_rows)
         with clock("scaling"):
@@ -923,7 +956,7 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, N: int = BENCH_N) 
         "solver": {"tol": problem.solver.tol, "nlp_solver": problem.solver.nlp_solver},
         "toppra": None if bench.toppra else "toppra not installed (the dev extra has it)",
         "reference": bench.ref_info, "new_task": new_rows, "methods": methods,
-        "saving": saving, "accuracy": accuracy,
+        "refinement_cost": refinement, "saving": saving, "accuracy": accuracy,
         "time_to_accuracy": time_to_accuracy(accuracy), "scaling": scaling,
         "breakdown": breakdowns, "sweeps": sweeps, **sub, "section_times": clock.times,
     }
