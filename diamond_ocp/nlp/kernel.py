@@ -79,9 +79,26 @@ typedef struct {
    GATHER_CASES, else a loop): unrolled, they have no branch per term, and the targets of a
    group follow each other without mispredicted loop exits */
 #define GATHER_UNROLL _Pragma("GCC unroll 48")
-#define GATHER_CASES(X) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11) X(12) \
-    X(13) X(14) X(15) X(16) X(17) X(18) X(19) X(20) X(21) X(22) X(23) X(24) X(25) X(26) \
-    X(27) X(28) X(29) X(30) X(31) X(32) X(33) X(34) X(35) X(36) X(37) X(38) X(39) X(40)
+#define GATHER_CASES(X, S, I) X(S, I, 1) X(S, I, 2) X(S, I, 3) X(S, I, 4) X(S, I, 5) \
+    X(S, I, 6) X(S, I, 7) X(S, I, 8) X(S, I, 9) X(S, I, 10) X(S, I, 11) X(S, I, 12) \
+    X(S, I, 13) X(S, I, 14) X(S, I, 15) X(S, I, 16) X(S, I, 17) X(S, I, 18) X(S, I, 19) \
+    X(S, I, 20) X(S, I, 21) X(S, I, 22) X(S, I, 23) X(S, I, 24) X(S, I, 25) X(S, I, 26) \
+    X(S, I, 27) X(S, I, 28) X(S, I, 29) X(S, I, 30) X(S, I, 31) X(S, I, 32) X(S, I, 33) \
+    X(S, I, 34) X(S, I, 35) X(S, I, 36) X(S, I, 37) X(S, I, 38) X(S, I, 39) X(S, I, 40)
+#define GATHER_CASE(SUM, IDX, N) \
+    case N: for (e = 0; e < ne; ++e, ++tgt, src += N, IDX += N) SUM(N) break;
+/* Every target of a grouped plan (grp: (count, targets) per group, ngrp groups): SUM(N)
+   sums the N terms of target *tgt, read through src and the second index array IDX (a
+   spare pointer where a sum has none), and stores it; then tgt, src and IDX move on. The
+   caller declares long long g, e, k and the pointers tgt, src, IDX. */
+#define GROUPED_GATHER(grp, ngrp, SUM, IDX) \
+    for (g = 0; g < (ngrp); ++g) { \
+        long long n = (grp)[2 * g], ne = (grp)[2 * g + 1]; \
+        switch (n) { \
+        GATHER_CASES(GATHER_CASE, SUM, IDX) \
+        default: for (e = 0; e < ne; ++e, ++tgt, src += n, IDX += n) SUM(n) \
+        } \
+    }
 
 int band_ldl(long long n, long long m, double* A, const double* tiny, long long* neg);
 typedef int (*colfun)(long long, const double**, const long long*, double**, const long long*);
@@ -146,21 +163,16 @@ int ws_evaluate(WS* s, const double* x, double* g, double* f, int derivs, int he
             }
         }
         {
-            const long long* restrict grp = s->xg_grp;
             const long long* restrict tgt = s->xg_tgt;
             const long long* restrict src = s->xg_src;
             const long long* restrict xr = s->xg_row;
             const double* restrict buf = s->buf;
             const double* restrict y = s->y;
-            long long g, e, q = 0;
-            for (g = 0; g < s->xg_ngrp; ++g) {
-                long long n = grp[2 * g], ne = grp[2 * g + 1];
-                for (e = 0; e < ne; ++e, ++tgt, q += n) {
-                    double t = 0.0;
-                    for (k = q; k < q + n; ++k) t += buf[src[k]] * y[xr[k]];
-                    Jty[*tgt] = t;
-                }
-            }
+            long long g, e;
+#define JTY_SUM(N) { double t = 0.0; \
+                     GATHER_UNROLL for (k = 0; k < (N); ++k) t += buf[src[k]] * y[xr[k]]; \
+                     Jty[*tgt] = t; }
+            GROUPED_GATHER(s->xg_grp, s->xg_ngrp, JTY_SUM, xr)
         }
         for (k = 0; k < s->nterm; ++k)
             s->gap[k] = s->sgn[k] * (s->v[s->idx[k]] - s->bnd[k]);
@@ -412,21 +424,15 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
     {   /* K[p] = 0 + its H, J_E, J_I^T D J_I terms in the order of the block scatters; the
            entries without terms (most of the band) are 0 from the allocation and never
            written (the diagonal, which is added to below, is always in the plan) */
-        const long long* restrict grp = s->kg_grp;
         const long long* restrict tgt = s->kg_tgt;
         const long long* restrict src = s->kg_src;
+        const long long* spare = s->kg_src;   /* no second index array */
         const double* restrict buf = s->buf;
         long long g, e;
-        for (g = 0; g < s->kg_ngrp; ++g) {
-            long long n = grp[2 * g], ne = grp[2 * g + 1];
 #define K_SUM(N) { double a = 0.0; GATHER_UNROLL for (k = 0; k < (N); ++k) a += buf[src[k]]; \
                    K[*tgt] = a; }
-#define K_CASE(N) case N: for (e = 0; e < ne; ++e, ++tgt, src += N) K_SUM(N) break;
-            switch (n) {
-            GATHER_CASES(K_CASE)
-            default: for (e = 0; e < ne; ++e, ++tgt, src += n) K_SUM(n)
-            }
-        }
+        GROUPED_GATHER(s->kg_grp, s->kg_ngrp, K_SUM, spare)
+        (void)spare;
     }
     {
         const long long* restrict df = s->diag_free;
@@ -481,7 +487,6 @@ void ws_direction(WS* s, int use_c)
     for (i = 0; i < n_g; ++i)
         tg[i] = ineq[i] ? D[i] * (-c[i] + (y[i] + rb[n_x + i]) * inv_sig_s[i]) : 0.0;
     {
-        const long long* restrict grp = s->xg_grp;
         const long long* restrict tgt = s->xg_tgt;
         const long long* restrict src = s->xg_src;
         const long long* restrict xr = s->xg_row;
@@ -489,17 +494,10 @@ void ws_direction(WS* s, int use_c)
         const double* restrict grad = s->grad;
         const double* restrict Jty = s->Jty;
         long long g, e;
-        for (g = 0; g < s->xg_ngrp; ++g) {
-            long long n = grp[2 * g], ne = grp[2 * g + 1];
 #define TX_SUM(N) { long long j = *tgt; double t = rb[j] - grad[j] - Jty[j]; \
                     GATHER_UNROLL for (k = 0; k < (N); ++k) t += buf[src[k]] * tg[xr[k]]; \
                     tx[j] = t; }
-#define TX_CASE(N) case N: for (e = 0; e < ne; ++e, ++tgt, src += N, xr += N) TX_SUM(N) break;
-            switch (n) {
-            GATHER_CASES(TX_CASE)
-            default: for (e = 0; e < ne; ++e, ++tgt, src += n, xr += n) TX_SUM(n)
-            }
-        }
+        GROUPED_GATHER(s->xg_grp, s->xg_ngrp, TX_SUM, xr)
     }
     for (i = 0; i < n_x; ++i) rhs[pos_x[i]] = fixed[i] ? 0.0 : tx[i];
     for (i = 0; i < n_g; ++i) if (eq[i]) rhs[pos_e[i]] = -c[i];
@@ -518,23 +516,15 @@ void ws_direction(WS* s, int use_c)
     for (i = 0; i < n_x; ++i) dv[i] = fixed[i] ? 0.0 : sol[pos_x[i]];
     /* J dx into dy, then the multipliers and slacks of every row */
     {
-        const long long* restrict grp = s->rg_grp;
         const long long* restrict tgt = s->rg_tgt;
         const long long* restrict src = s->rg_src;
         const long long* restrict rc = s->rg_col;
         const double* restrict buf = s->buf;
         long long g, e;
-        for (g = 0; g < s->rg_ngrp; ++g) {
-            long long n = grp[2 * g], ne = grp[2 * g + 1];
 #define JU_SUM(N) { double t = 0.0; \
                     GATHER_UNROLL for (k = 0; k < (N); ++k) t += buf[src[k]] * dv[rc[k]]; \
                     dy[*tgt] = t; }
-#define JU_CASE(N) case N: for (e = 0; e < ne; ++e, ++tgt, src += N, rc += N) JU_SUM(N) break;
-            switch (n) {
-            GATHER_CASES(JU_CASE)
-            default: for (e = 0; e < ne; ++e, ++tgt, src += n, rc += n) JU_SUM(n)
-            }
-        }
+        GROUPED_GATHER(s->rg_grp, s->rg_ngrp, JU_SUM, rc)
     }
     for (i = 0; i < n_g; ++i) {
         if (ineq[i]) {
