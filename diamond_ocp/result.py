@@ -56,7 +56,6 @@ class Result:
     warnings: tuple = ()
     _checked: Any = field(default=None, repr=False)  # (profile, Check) the planner measured
 
-
     @property
     def problem(self):
         return self.dynamics.problem

@@ -3,16 +3,16 @@ hold between the grid nodes (docs/reference.md, "Methods").
 
 After a solve the continuous trajectory is checked as the verification checks it (the
 enforced limits, result.VERIFY_SAMPLES points in time per interval; the Result reuses the
-last one as its enforced_check); where a limit is exceeded by more than BACKOFF_TOL (relative), the bounds of that
-limit on that interval are backed off and the NLP is solved again from its solution, at most
-BACKOFF_ROUNDS times. BACKOFF_TOL = 0.2 % keeps a 2.5x margin to the 0.5 % the limits must
-hold to everywhere.
+last one as its enforced_check); where a limit is exceeded by more than BACKOFF_TOL
+(relative), the bounds of that limit on that interval are backed off and the NLP is solved
+again from its solution, at most BACKOFF_ROUNDS times. BACKOFF_TOL = 0.2 % keeps a 2.5x
+margin to the 0.5 % the limits must hold to everywhere.
 
 To the tolerance (refine.py) every solve after the first starts warm from the last solution
-on another grid (nlp/warm.py: its unknowns moved onto the new grid): the refined
-solve then takes ~16 Mehrotra iterations instead of ~30, the coarse solve of the error
-estimate ~7 instead of ~20. The back-off re-solves start warm from the solution they back
-off from.
+on another grid (nlp/warm.py: its unknowns moved onto the new grid): on the test tasks the
+refined solve then takes 16–18 Mehrotra iterations instead of 27–59, the coarse solve of
+the error estimate ~14 (at the tight tolerance) instead of ~20 (loose). The back-off
+re-solves start warm from the solution they back off from.
 """
 
 from __future__ import annotations
