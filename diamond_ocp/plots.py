@@ -146,7 +146,8 @@ def plot_phase_plane(result: Result, ax=None, others=()):
     switching points are drawn too.
     """
     plt = _plt()
-    if ax is None:
+    own = ax is None
+    if own:
         fig, ax = plt.subplots(figsize=(8, 4.5))
     dyn = result.dynamics
     limits = [lim for lim in active_limits(dyn.problem.limits) if lim.order <= 2]
@@ -154,10 +155,10 @@ def plot_phase_plane(result: Result, ax=None, others=()):
     m = mpvc(c, limits)
     accel = ", ".join(lim.name.replace("_", " ") for lim in limits if lim.order == 2)
     ax.plot(c.s, np.minimum(m.sd_accel, 10 * np.nanmax(m.sd_max)), "C3-", lw=1,
-            label=rf"$\dot s_{{max}}$ ({accel})")
+            label=f"ṡ_max ({accel})")
     for k, (name, curve) in enumerate(m.sd_speed.items()):
         ax.plot(c.s, curve, f"C{[1, 8, 7][k % 3]}-", lw=1,
-                label=rf"$\dot s_{{max}}$ ({name.replace('_', ' ')})")
+                label=f"ṡ_max ({name.replace('_', ' ')})")
     ax.plot(c.s, m.sd_max, "k--", lw=0.8, label="MPVC")
     curves = result.info.get("curves")
     if curves is not None:
@@ -186,10 +187,12 @@ def plot_phase_plane(result: Result, ax=None, others=()):
     ax.set_ylim(0, 1.25 * max(np.max(sd), 1e-9))
     ax.set_xlim(0, dyn.length)
     ax.set_xlabel("path parameter s [m]")
-    ax.set_ylabel(r"path velocity $\dot s$ [m/s]")
+    ax.set_ylabel("path velocity ṡ [m/s]")
     ax.set_title("Phase plane: maximum path velocity curve and path velocity")
     ax.legend(fontsize=8, loc="upper center", ncol=2)
     ax.grid(alpha=0.3)
+    if own:
+        ax.figure.tight_layout()
     return ax.figure
 
 
@@ -201,8 +204,8 @@ def plot_joints(result: Result, columns=None, title: str | None = None):
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     t = d["t"] * 1e3
     for i in (1, 2):
-        ax1.plot(t, d[f"tau{i}"], label=rf"$\tau_{i}$ ({'right' if i == 1 else 'left'})")
-        ax2.plot(t, d[f"qd{i}"], label=rf"$\dot\theta_{i}$")
+        ax1.plot(t, d[f"tau{i}"], label=f"τ{i} ({'right' if i == 1 else 'left'})")
+        ax2.plot(t, d[f"qd{i}"], label=f"θ̇{i}")
     for sgn in (1, -1):
         ax1.axhline(sgn * lim.tau_max, color="k", ls="--", lw=0.8)
         if lim.qd_max is not None:
@@ -230,8 +233,8 @@ def plot_path_derivatives(result: Result, columns=None, title: str | None = None
     if lim.jerk_max is not None:
         for sgn in (1, -1):
             ax2.axhline(sgn * lim.jerk_max, color="k", ls="--", lw=0.8)
-    ax1.set_ylabel(r"path acceleration $\ddot s$ [m/s²]")
-    ax2.set_ylabel(r"path jerk $\dddot s$ [m/s³]")
+    ax1.set_ylabel("path acceleration s̈ [m/s²]")
+    ax2.set_ylabel("path jerk s⃛ [m/s³]")
     ax2.set_xlabel("time [ms]")
     ax1.set_title(title or ("Path acceleration and jerk" +
                             (" (dashed: jerk limit)" if lim.jerk_max is not None else "")),
@@ -266,6 +269,7 @@ def plot_limits(result: Result):
     ax.set_title("Limits used (dotted: not enforced by the method)")
     ax.legend(fontsize=7, loc="lower center", ncol=2)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
     return fig
 
 
@@ -278,7 +282,7 @@ def plot_active_constraints(result: Result, columns=None):
     fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True,
                                    gridspec_kw={"height_ratios": [1, 1.3]})
     ax0.plot(d["t"] * 1e3, d["sd"], "C0-")
-    ax0.set_ylabel(r"$\dot s$ [m/s]")
+    ax0.set_ylabel("ṡ [m/s]")
     ax0.grid(alpha=0.3)
     for run in active["intervals"]:
         row = names.index(run["constraint"])
@@ -313,7 +317,7 @@ def save_all(result: Result, out_dir: Path) -> list[Path]:
     }
 
     def save(name):
-        return save_figure(makers[name](result), Path(out_dir) / name)
+        return save_figure(makers[name](result), Path(out_dir) / name, crop=False)
 
     result.dense()  # computed once, before the fork: both processes draw from it
     child = _fork_drawing(lambda: [save(n) for n in FORKED])
@@ -619,14 +623,16 @@ def _value_ticks(axis, values, most: int = 12) -> None:
     axis.set_major_formatter(_plain_formatter())
 
 
-def save_figure(fig, path: Path) -> Path:
+def save_figure(fig, path: Path, crop: bool = True) -> Path:
     """Write a figure atomically (temporary name, then rename; the mode the umask gives)
-    and close it; on failure no temporary file is left."""
+    and close it; on failure no temporary file is left. crop: cut the margins to the drawn
+    content (bbox_inches="tight", one more layout pass); False for a figure laid out by
+    its own layout engine (save_all's)."""
     plt = _plt()
     path = Path(path)
     tmp = path.with_name("." + path.name + ".tmp.png")
     try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        fig.savefig(tmp, dpi=110, bbox_inches="tight" if crop else None)
         tmp.replace(path)
     except BaseException:
         tmp.unlink(missing_ok=True)

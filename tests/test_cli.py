@@ -111,10 +111,10 @@ def test_figures_drawn_by_a_failed_child_are_drawn_again(tmp_path, monkeypatch):
     parent = os.getpid()
     real = plots.save_figure
 
-    def failing_in_the_child(fig, path):
+    def failing_in_the_child(fig, path, **kw):
         if os.getpid() != parent:
             raise RuntimeError("child failure")
-        return real(fig, path)
+        return real(fig, path, **kw)
 
     monkeypatch.setattr(plots, "save_figure", failing_in_the_child)
     monkeypatch.delitem(sys.modules, "matplotlib.pyplot", raising=False)
