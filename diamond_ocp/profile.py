@@ -71,16 +71,15 @@ class ConstantAccelerationProfile(_Timed):
 
 
 def _sinhc(z: np.ndarray) -> np.ndarray:
-    """sinh(√z)/√z for z ≥ 0 and sin(√−z)/√−z for z < 0 (entire in z), stable near 0."""
+    """sinh(√z)/√z for z ≥ 0 and sin(√−z)/√−z for z < 0 (entire in z), stable near 0
+    (a series below |z| = 1e-3). Every branch on the whole array, then one choice: no
+    boolean indexing (~3 times faster on the ~200 entries of a grid's intervals)."""
     z = np.asarray(z, dtype=float)
-    out = np.empty_like(z)
-    small = np.abs(z) < 1e-3
-    zs = z[small]
-    out[small] = 1 + zs / 6 * (1 + zs / 20 * (1 + zs / 42))
-    zl = z[~small]
-    r = np.sqrt(np.abs(zl))
-    out[~small] = np.where(zl > 0, np.sinh(r) / np.where(r > 0, r, 1), np.sin(r) / np.where(r > 0, r, 1))
-    return out
+    r = np.sqrt(np.abs(z))
+    with np.errstate(over="ignore"):
+        big = np.where(z > 0, np.sinh(r), np.sin(r)) / np.where(r > 0, r, 1)
+    series = 1 + z / 6 * (1 + z / 20 * (1 + z / 42))
+    return np.where(np.abs(z) < 1e-3, series, big)
 
 
 def _cosh(z: np.ndarray) -> np.ndarray:
@@ -183,7 +182,13 @@ def _interval_time(ds, v0, a0, kappa, iterations: int = 200):
     t = np.where(np.isfinite(t) & (t > 0), t, 1.0)
     for _ in range(NEWTON_STEPS):
         u, ud, _, _ = _linear_motion(t, v0, a0, kappa)
-        t = np.where(ud > 0, np.maximum(t - (u - ds) / np.maximum(ud, 1e-300), 0.5 * t), t)
+        t_new = np.where(ud > 0, np.maximum(t - (u - ds) / np.maximum(ud, 1e-300), 0.5 * t),
+                         t)
+        # converged to rounding (the steps left would only move t by an ulp or two)
+        done = np.all(np.abs(t_new - t) <= 4 * np.spacing(t))
+        t = t_new
+        if done:
+            break
     u, ud, _, _ = _linear_motion(t, v0, a0, kappa)
     bad = ~(np.abs(u - ds) <= 8 * np.spacing(ds)) | ~(ud > 0)
     if np.any(bad):
@@ -218,22 +223,30 @@ def _project_accelerations(s, b, a):
     ds = np.diff(s)
     d = np.diff(b) / ds
     r = a[:-1] + a[1:] - d           # residual of M a = d, M = [1 1] bidiagonal
-    # solve (M Mᵀ) y = r, M Mᵀ tridiagonal with 2 on the diagonal and 1 beside it
-    n = len(r)
-    diag = np.full(n, 2.0)
-    rhs = r.copy()
-    for i in range(1, n):  # Thomas algorithm
-        w = 1.0 / diag[i - 1]
-        diag[i] -= w
-        rhs[i] -= w * rhs[i - 1]
-    y = np.empty(n)
-    y[-1] = rhs[-1] / diag[-1]
-    for i in range(n - 2, -1, -1):
-        y[i] = (rhs[i] - y[i + 1]) / diag[i]
+    # (M Mᵀ) y = r, M Mᵀ tridiagonal with 2 on the diagonal and 1 beside it
+    y = _solve_121(r)
     corr = np.zeros(len(a))
     corr[:-1] += y
     corr[1:] += y
     return a - corr
+
+
+def _solve_121(r: np.ndarray) -> np.ndarray:
+    """y with T y = r, T = tridiag(1, 2, 1) (n × n), vectorised.
+
+    T = L D Lᵀ has the constant factors d_i = (i+2)/(i+1) and l_i = i/(i+1), so both
+    substitutions are first-order recurrences whose products telescope:
+    z_i = (−1)^i/(i+1) Σ_{j≤i} (−1)^j (j+1) r_j and y_i = (−1)^i (i+1) Σ_{j≥i}
+    (−1)^j z_j/(j+2), i.e. two cumulative sums instead of the Thomas recurrence step by
+    step in Python (~10 times slower at n = 200). The residual ‖T y − r‖∞ is that of the
+    Thomas algorithm, ~ε ‖T‖ ‖y‖ (measured for random r, n = 10 to 20 000; T's condition
+    number grows as n²) — tests/test_profile.py."""
+    n = len(r)
+    i = np.arange(n, dtype=float)
+    sign = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    S = np.cumsum(sign * (i + 1) * r)                 # (−1)^j (j+1) z_j = S_j
+    tail = S / ((i + 1) * (i + 2))                    # (−1)^j z_j/(j+2)
+    return sign * (i + 1) * np.cumsum(tail[::-1])[::-1]
 
 
 @dataclass(frozen=True)
