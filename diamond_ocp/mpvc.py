@@ -205,11 +205,13 @@ def mpvc(c: Coefficients, limits) -> MPVC:
     return MPVC(s=c.s, sd_accel=np.sqrt(b_acc), sd_speed=speed, static_ok=ok)
 
 
-def check_static(dyn, limits, c: Coefficients | None = None) -> None:
+def check_static(dyn, limits, c: Coefficients | None = None,
+                 static_ok: np.ndarray | None = None) -> None:
     """Raise InfeasibleError where the motors cannot hold the robot at rest on the path:
-    at the points of c (default the dense workspace-check grid)."""
+    at the points of c (default the dense workspace-check grid); static_ok: MPVC.static_ok
+    at those points, when already computed."""
     c = dyn.fine if c is None else c
-    _, ok = AccelerationRows.of(c, limits).b_max()
+    ok = AccelerationRows.of(c, limits).b_max()[1] if static_ok is None else static_ok
     if not np.all(ok):
         k = int(np.argmin(ok))
         lim = next((x for x in limits if x.name == "torque"), None)

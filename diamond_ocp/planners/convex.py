@@ -43,11 +43,12 @@ def convex_limits(problem):
     return tuple(lim for lim in active_limits(problem.limits) if lim.order <= 2)
 
 
-def initial_b(dyn, grid: np.ndarray, limits, nodes=None) -> np.ndarray:
+def initial_b(dyn, grid: np.ndarray, limits, nodes=None, sd_max=None) -> np.ndarray:
     """A cheap starting guess: a fraction of the MPVC, tapered to 0 at both ends (nodes:
-    the coefficients at the grid, when already evaluated)."""
-    m = mpvc(dyn.at(grid) if nodes is None else nodes, limits)
-    b = np.minimum(m.sd_max**2, 1e3)
+    the coefficients at the grid, or sd_max: the MPVC there, when already evaluated)."""
+    if sd_max is None:
+        sd_max = mpvc(dyn.at(grid) if nodes is None else nodes, limits).sd_max
+    b = np.minimum(sd_max**2, 1e3)
     taper = np.sin(np.pi * grid / grid[-1]) ** 2
     return (0.25 * np.min(b[1:-1]) + 1e-3) * taper
 
@@ -131,13 +132,15 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
     # the model at the nodes and midpoints: the static check there (the NLP's own points,
     # where its rows would be infeasible), the starting guess and the NLP's parameters
     both = dyn.at(np.sort(np.concatenate([grid, grid[:-1] + 0.5 * np.diff(grid)])))
-    check_static(dyn, limits, both)
+    m = mpvc(both, limits)   # one evaluation of the rows for the check and the guess
+    check_static(dyn, limits, both, m.static_ok)
     nodes, mids = _every_other(both, 0), _every_other(both, 1)
     moved = warm.onto(nlp.nlp, grid) if warm is not None else None
     if moved is not None:
         guess, warm = moved, WarmPoint(nlp.nlp, grid, moved)
     else:
-        guess, warm = guess_from_nodes(grid, initial_b(dyn, grid, limits, nodes)), None
+        b0 = initial_b(dyn, grid, limits, sd_max=m.sd_max[0::2])
+        guess, warm = guess_from_nodes(grid, b0), None
     option_set = "convex" if backoff or warm is not None else "convex_start"
     factors: dict = {}
     rounds = 0
