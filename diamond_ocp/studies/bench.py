@@ -23,7 +23,9 @@ limits the method enforces; above LIMIT_TOL (0.5 %) a trajectory does not count 
 its limits.
 
 Where the config sets solver.tol (the grid refinement), the new-task rows are repeated on
-the fixed grid (solver.tol = null) to show what the refinement costs.
+the fixed grid (solver.tol = null) to show what the refinement costs. The targets "at N"
+(against toppra, which does not refine; the latencies; the sweeps) take the fixed grid,
+and their notes give the figure as configured.
 
 --quick runs every section with fewer calls, a short N range, short sweeps and a loose
 solver.tol (QUICK.tol), and starts the subprocess rows at once to run beside the rest: its
@@ -555,13 +557,16 @@ def targets(rep: dict) -> list[dict]:
     sw = rep["sweeps"]
     for method, goal in (("convex", 100.0), ("jerk", 20.0)):
         s = sw.get(method) or {}
-        out.append(target(f"sweep_{method}", f"sweep throughput, {method} N = {N}, "
+        note = [f"start-up included: {s['total_rate']:.1f} tasks/s"] if s.get("total_rate") \
+            else []
+        conf = sw.get(f"{method}_configured") or {}
+        if conf.get("steady_rate") is not None:
+            note.append(f"to solver.tol = {conf['tol']:g}: {conf['steady_rate']:.1f} tasks/s")
+        out.append(target(f"sweep_{method}", f"sweep throughput, {method} N = {N}{grid}, "
                           f"{SWEEP_WORKERS} workers, start-up excluded",
                           s.get("steady_rate"), goal, "tasks/s", ">=",
                           reason=s.get("reason") or "too few tasks for a steady rate",
-                          note=("start-up included: "
-                                f"{s['total_rate']:.1f} tasks/s" if s.get("total_rate")
-                                else "")))
+                          note="; ".join(note)))
     cold, first = rep["cold_start"], rep["first_run"]
     out.append(target("cold_start", "cold start: `solve` in a fresh process (median)",
                       cold["median"], 2.0, "s", reason=cold["error"],
@@ -938,11 +943,17 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, N: int = BENCH_N) 
             if method == "jerk" and not has_jerk:
                 sweeps[method] = {"reason": "no limits.jerk_max in the config"}
                 continue
-            _say(f"sweep, {method}")
             base = bench.nojerk if method == "convex" else problem
-            with clock(f"sweep_{method}"):
-                sweeps[method] = sweep_throughput(base, method, n_tasks, N,
-                                              budget=settings.sweep_budget)
+            # the target's sweep on the N-interval grid alone (as the other N = 200
+            # targets); where the config refines, a shorter one as configured for its note
+            runs = [(method, base.replace(solver={"tol": None}), settings.sweep_budget)]
+            if problem.solver.tol is not None:
+                runs.append((f"{method}_configured", base, settings.sweep_budget / 2))
+            for key, b, budget in runs:
+                _say(f"sweep, {key}")
+                with clock(f"sweep_{key}"):
+                    sweeps[key] = {**sweep_throughput(b, method, n_tasks, N, budget=budget),
+                                   "tol": b.solver.tol}
         _say("subprocess rows")
         with clock("subprocesses"):
             sub = cold_start_rows(children.collect(), settings, has_jerk)
@@ -1122,13 +1133,15 @@ def markdown(rep: dict) -> str:
     lines += ["", "## Sweeps (local process executor)", "",
               "Tasks: finished of planned (a sweep stops after its time budget); start-up: "
               "until the first task of each worker had finished.",
-              "", "| method | workers | tasks | solved | wall [s] | start-up [s] | tasks/s (all) | "
-              "tasks/s (steady) |", "|---|---|---|---|---|---|---|---|"]
-    for method, s in rep["sweeps"].items():
+              "", "| method | solver.tol | workers | tasks | solved | wall [s] | start-up [s] | "
+              "tasks/s (all) | tasks/s (steady) |", "|---|---|---|---|---|---|---|---|---|"]
+    for key, s in rep["sweeps"].items():
+        method = key.split("_")[0]
         if "tasks" not in s:
-            lines.append(f"| {method} | — | — | — | — | — | — | — ({s['reason']}) |")
+            lines.append(f"| {method} | — | — | — | — | — | — | — | — ({s['reason']}) |")
             continue
-        lines.append(f"| {method} | {s['workers']} | {s['tasks']} of {s['planned']} "
+        tol = "null (grid alone)" if s["tol"] is None else f"{s['tol']:g}"
+        lines.append(f"| {method} | {tol} | {s['workers']} | {s['tasks']} of {s['planned']} "
                      f"({s['budget']:g} s budget) | {s['solved']} | "
                      f"{s['wall_time']:.2f} | {s['startup']:.2f} | {s['total_rate']:.1f} | "
                      f"{_f(s['steady_rate'], '.1f')} |")
