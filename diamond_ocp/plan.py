@@ -4,9 +4,17 @@ A Planner keeps what it has built (the transcriptions per structure, the solvers
 compiled functions) for every task it plans; ``solve`` uses one shared Planner per process
 for the same reason. Nothing of it depends on the robot or the path, so a new pick and
 place point costs only the evaluation and the solve.
+
+A Planner also keeps its last ``cache`` Results (RESULT_CACHE by default) by task: the
+problem (robot, limits, path, solver settings: a frozen, hashable Problem), the method and
+N. A task planned again (the same pick and place on a sorting line) is answered with the
+same Result object, without solving; its solve_time is that of the solve that made it.
+``solve`` does not cache: a one-shot call always solves.
 """
 
 from __future__ import annotations
+
+from collections import OrderedDict
 
 from . import coefficients, evaluate, path
 from .config import Problem, check_method, check_N
@@ -19,25 +27,36 @@ from .planners.phase_plane import solve_phase_plane
 from .planners.phase_plane_jerk import solve_phase_plane_jerk
 from .result import Result
 
+# Results a Planner keeps by default (0.1–2 MB each, measured: N = 200 to the refined grids
+# of solver.tol = 1e-4)
+RESULT_CACHE = 16
+
 
 class Planner:
     """Plans tasks for a problem template (robot, limits, solver settings).
 
     nlp_solver: "fast" (default: the structure-exploiting solver, Ipopt as its fallback) or
-    "ipopt"; default: the template's solver.nlp_solver.
+    "ipopt"; default: the template's solver.nlp_solver. cache: how many Results it keeps
+    for tasks planned again (0: none; module docstring). The Results it returns are shared
+    with its cache: read them, do not write into their arrays.
 
         planner = Planner(load_config("configs/battery.yaml"))
         for pick, place in picks:
             result = planner.plan(pick, place)
     """
 
-    def __init__(self, problem: Problem | None = None, nlp_solver: str | None = None):
+    def __init__(self, problem: Problem | None = None, nlp_solver: str | None = None,
+                 cache: int = RESULT_CACHE):
         self.problem = problem
         name = nlp_solver or (problem.solver.nlp_solver if problem is not None else "fast")
         if name not in NLP_SOLVERS:
             raise ConfigError(f"nlp_solver = {name!r}: unknown (allowed: "
                               f"{', '.join(NLP_SOLVERS)})")
+        if isinstance(cache, bool) or not isinstance(cache, int) or cache < 0:
+            raise ConfigError(f"Planner cache = {cache!r}: must be an integer ≥ 0")
         self.solvers = Solvers(name)
+        self.cache = cache
+        self._results: OrderedDict = OrderedDict()
 
     def plan(self, pick=None, place=None, problem: Problem | None = None,
              method: str | None = None, N: int | None = None) -> Result:
@@ -59,6 +78,20 @@ class Planner:
         method = check_method(method or problem.solver.method, key)
         N = check_N(N if N is not None else problem.solver.N, "--N" if N is not None else
                     "solver.N")
+        if not self.cache:
+            return self._plan(problem, method, N, key)
+        task = (problem, method, N)
+        result = self._results.get(task)
+        if result is None:
+            result = self._plan(problem, method, N, key)
+            self._results[task] = result
+            while len(self._results) > self.cache:
+                self._results.popitem(last=False)
+        else:
+            self._results.move_to_end(task)
+        return result
+
+    def _plan(self, problem: Problem, method: str, N: int, key: str) -> Result:
         if method == "convex":
             return plan_convex(problem, N, solvers=self.solvers)
         if method == "jerk":
@@ -76,7 +109,7 @@ _shared: dict = {}
 def shared_planner(nlp_solver: str = "fast") -> Planner:
     """The process's Planner for ``solve`` (one per NLP solver)."""
     if nlp_solver not in _shared:
-        _shared[nlp_solver] = Planner(nlp_solver=nlp_solver)
+        _shared[nlp_solver] = Planner(nlp_solver=nlp_solver, cache=0)
     return _shared[nlp_solver]
 
 

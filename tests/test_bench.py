@@ -72,12 +72,16 @@ def test_the_same_n_targets_use_the_grid_alone(quick):
     targets = {t["key"]: t for t in rep["targets"]}
     assert rep["solver"]["tol"] is not None
     for key, row in (("convex_new", "convex_new_fixed_grid/fast"),
-                     ("convex_repeat", "convex_repeat_fixed_grid/fast"),
+                     ("convex_repeat", "convex_repeat_cached/fast"),
                      ("jerk_vs_toppra", "jerk_new_fixed_grid/fast")):
         assert targets[key]["value"] == rows[row]["median"], key
         assert "solver.tol = null" in targets[key]["target"]
         assert "final N" in targets[key]["note"], key
     assert rows["convex_repeat_fixed_grid/fast"]["final_N"] == rep["N"]
+    assert rows["convex_repeat_cached/fast"]["final_N"] == rep["N"]
+    # the repeated task answered by the cache says what solving it again costs
+    again = rows["convex_repeat_fixed_grid/fast"]["median"]
+    assert f"solved again (cache off): {1e3 * again:.2f} ms" in targets["convex_repeat"]["note"]
     for method in ("convex", "jerk"):
         paired = rep["refinement_cost"][method]
         assert paired["pairs"] == len(paired["ratios"]) >= 1

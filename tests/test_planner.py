@@ -4,8 +4,9 @@
 import numpy as np
 import pytest
 
+from diamond_ocp.errors import ConfigError
 from diamond_ocp.io import read_trajectory, write_outputs
-from diamond_ocp.plan import solve
+from diamond_ocp.plan import Planner, solve
 
 from .conftest import variants
 
@@ -138,3 +139,22 @@ def test_relaxing_a_limit_never_slows(cases):
     for change in ({"tau_max": 25.0}, {"qd_max": 7.0}, {"qd_max": None}):
         t1 = solve(base.replace(limits=change), "convex", 200).traversal_time
         assert t1 <= t0 * (1 + 1e-7), change
+
+
+def test_a_planner_answers_a_task_planned_again_from_its_cache(battery):
+    """The same task again: the same Result object, no solve; another place point, the
+    same solver settings or another N: solved. The cache keeps the last `cache` tasks."""
+    p = battery.replace(solver={"tol": None, "method": "convex"})
+    planner = Planner(p, cache=2)
+    first = planner.plan()
+    assert planner.plan() is first
+    assert planner.solve(p) is first                      # the same task through solve()
+    other = planner.plan(place=[p.path.place[0] - 0.02, p.path.place[1]])
+    assert other is not first and other.traversal_time != first.traversal_time
+    assert planner.plan(N=150) is not first               # another N: another task
+    assert planner.plan() is not first                    # evicted (cache = 2)
+    uncached = Planner(p, cache=0)
+    assert uncached.plan() is not uncached.plan()
+    assert solve(p) is not solve(p)                       # solve() never caches
+    with pytest.raises(ConfigError, match="cache"):
+        Planner(p, cache=-1)

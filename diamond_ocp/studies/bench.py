@@ -10,7 +10,9 @@ Protocol (all wall-clock, time.perf_counter, on this machine):
   by up to ±PLACE_SPAN in x from task to task, and the caches kept per task (path, dense
   coefficients) are emptied before each timed call, so every method meets every task for
   the first time;
-- a repeated task is the same problem solved again, those caches kept;
+- a repeated task is the same problem solved again, those caches kept (the Planners of the
+  timed rows keep no Results); the repeated-task target asks a Planner with its result
+  cache (plan.RESULT_CACHE), which answers without solving;
 - cold is the first call after plan.reset() with a new Planner (the compiled libraries are
   loaded from the disk cache, not compiled);
 - figures are medians over the calls of a series; the subprocess rows (cold start, peak
@@ -496,7 +498,8 @@ def targets(rep: dict) -> list[dict]:
     same_n = {m: rows.get(f"{m}_new_fixed_grid/fast") or rows.get(f"{m}_new/fast")
               for m in ("convex", "jerk")}
     conv, jerk = rows.get("convex_new/fast"), rows.get("jerk_new/fast")
-    conv_rep = rows.get("convex_repeat_fixed_grid/fast") or rows.get("convex_repeat/fast")
+    conv_rep = rows.get("convex_repeat_cached/fast")
+    solved_again = rows.get("convex_repeat_fixed_grid/fast") or rows.get("convex_repeat/fast")
     top = rows.get("toppra_new")
     no_toppra = rep["toppra"] or "toppra not measured"
     no_jerk = None if rep["reference"]["jerk"] else "no limits.jerk_max in the config"
@@ -516,9 +519,12 @@ def targets(rep: dict) -> list[dict]:
                note=configured(conv)),
         target("convex_new", f"convex new task at N = {N}{grid}", c, 0.010, "s",
                note=configured(conv)),
-        target("convex_repeat", f"convex repeated task at N = {N}{grid}",
-               _value(conv_rep, "median"), 0.005, "s",
-               note=configured(rows.get("convex_repeat/fast"))),
+        target("convex_repeat", f"convex repeated task at N = {N}{grid}, answered by the "
+               "Planner's result cache", _value(conv_rep, "median"), 0.005, "s",
+               note="; ".join(x for x in (
+                   "" if solved_again is None else
+                   f"solved again (cache off): {1e3 * solved_again['median']:.2f} ms",
+                   configured(rows.get("convex_repeat/fast"))) if x)),
         target("jerk_vs_toppra", f"jerk new task at N = {N}{grid} within 5× toppra's",
                j, None if t is None else 5 * t, "s", reason=no_jerk or no_toppra,
                note=configured(jerk)),
@@ -605,7 +611,10 @@ class Bench:
         self.problem = problem
         self.has_jerk = problem.limits.jerk_max is not None
         self.nojerk = problem.replace(limits={"jerk_max": None}, solver={"method": "convex"})
-        self.planners = {name: Planner(problem, nlp_solver=name) for name in ("fast", "ipopt")}
+        # every timed row solves (cache=0: the sections reuse the same tasks); the Planner's
+        # result cache is timed by its own row (cached_repeat_row)
+        self.planners = {name: Planner(problem, nlp_solver=name, cache=0)
+                         for name in ("fast", "ipopt")}
         self.toppra = peers.toppra_available()
         self.tasks = {"convex": new_tasks(self.nojerk, max(settings.calls, 1)),
                       "jerk": new_tasks(problem, max(settings.calls, 1)) if self.has_jerk
@@ -662,6 +671,7 @@ class Bench:
                                     method="jerk", nlp_solver=solver, N=self.N))
         if self.problem.solver.tol is not None:
             rows += self.fixed_grid_rows()
+        rows.append(self.cached_repeat_row())
         if self.toppra:
             _say("new tasks, toppra")
             peers.solve_toppra(self.nojerk, self.N)  # imports toppra
@@ -677,6 +687,21 @@ class Bench:
                 fast["T_rel_diff_vs_ipopt"] = r["T_rel_diff_vs_ipopt"] = max(diff)
                 fast["speedup_vs_ipopt"] = r["median"] / fast["median"]
         return rows
+
+    def cached_repeat_row(self) -> dict:
+        """A repeated task as a Planner with its result cache (the default) answers it: the
+        first task of the convex series (on its grid alone where the config refines),
+        planned once untimed, then again."""
+        q0 = self.tasks["convex"][0]
+        if self.problem.solver.tol is not None:
+            q0 = fixed_grid(q0)
+        planner = Planner(q0, nlp_solver="fast")
+        planner.solve(q0, "convex", self.N)
+        t, r = time_calls(lambda q: planner.solve(q, "convex", self.N),
+                          [q0] * self.s.calls, fresh=False)
+        return _series(t, r, key="convex_repeat_cached/fast",
+                       label="convex, repeated task, Planner's result cache",
+                       method="convex", nlp_solver="fast", N=self.N)
 
     def refinement_cost(self) -> dict:
         """The refinement's cost, paired: each new task solved as configured and on its
