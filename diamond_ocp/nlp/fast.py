@@ -11,7 +11,8 @@ O(n m²) — ~0.1 ms at N = 200 — instead of a general sparse factorisation.
 
 Two modes, as Ipopt's option sets (ipopt.OPTION_SETS) ask:
 - convex problems ("convex", "convex_start"): Mehrotra's predictor-corrector, full
-  fraction-to-the-boundary steps, no line search (as Ipopt's mehrotra_algorithm);
+  fraction-to-the-boundary steps, no line search (as Ipopt's mehrotra_algorithm); without an
+  observer the whole iteration loop is one C call (_Run._iterate_c);
 - non-convex problems ("jerk", "jerk_fallback"): the monotone barrier strategy with a filter
   line search (Wächter & Biegler 2006, §2.3–2.4) and inertia correction (§3.1): the
   Hessian is regularised by δ_w until the matrix has exactly as many negative pivots as
@@ -487,12 +488,23 @@ class _Failure(Exception):
         self.x, self.iterations = x, iterations
 
 
+# the failures' messages (both loops of _Run)
+MSG_NAN_FG = "the functions returned NaN or inf"
+MSG_NAN_K = "the Newton matrix holds NaN or inf"
+MSG_INERTIA = "no inertia correction gave a descent direction"
+MSG_BLOCK = "a block function failed (code {})"
+
+
 class _Run:
     """One interior-point run. The unknowns and slacks are v = (x, s) (s has an entry per
     row of g, used on the inequality rows); every finite bound is a term k with the index
     idx[k] into v, a sign sgn[k] (+1 lower, −1 upper), the value bnd[k], its gap
     sgn (v[idx] − bnd) > 0 and its multiplier w[k] ≥ 0. The state lives in arrays that a C
     workspace (kernel.py) points to; they are updated in place."""
+
+    # the Mehrotra mode's iterations in C (_iterate_c) where no observer watches them;
+    # False: in Python (_iterate_python, the reference the tests compare with)
+    c_loop = True
 
     def __init__(self, solver, kkt, ev, data, mode, max_iter, observer=None,
                  push: float = BOUND_PUSH, frac: float = BOUND_FRAC, warm: bool = False):
@@ -605,7 +617,7 @@ class _Run:
         flag = self.C["ws_evaluate"](ctypes.byref(self.ws), a["v"].ctypes.data,
                                      a["g"].ctypes.data, ctypes.byref(self._f), 1, 1)
         if flag:
-            raise _Failure(f"a block function failed (code {flag})", a["v"][:self.n_x], -1)
+            raise _Failure(MSG_BLOCK.format(flag), a["v"][:self.n_x], -1)
         self.f = self._f.value
 
     def fg(self, v):
@@ -655,8 +667,7 @@ class _Run:
         delta_c = 0.0
         status, neg = self.factor(0.0, delta_c)
         if status == -2:
-            raise _Failure("the Newton matrix holds NaN or inf", self.a["v"][:self.n_x],
-                           state["it"])
+            raise _Failure(MSG_NAN_K, self.a["v"][:self.n_x], state["it"])
         if status > 0:
             delta_c = DELTA_C
             status, neg = self.factor(0.0, delta_c)
@@ -673,8 +684,7 @@ class _Run:
                 state["dw_last"] = dw
                 return
             dw *= 100.0 if first else 8.0
-        raise _Failure("no inertia correction gave a descent direction",
-                       self.a["v"][:self.n_x], state["it"])
+        raise _Failure(MSG_INERTIA, self.a["v"][:self.n_x], state["it"])
 
     def direction(self, mu, c=None, copy: bool = True) -> dict | None:
         """The Newton step for the complementarity targets mu (per bound term); c: the
@@ -787,6 +797,13 @@ class _Run:
 
     def _iterate(self):
         self.start()
+        if self.mode["mehrotra"] and self.observer is None and self.c_loop:
+            return self._iterate_c()
+        return self._iterate_python()
+
+    def _iterate_python(self):
+        """The iterations from the evaluated start (the reference of _iterate_c, and the
+        loop of the line-search mode and of every solve with an observer)."""
         a, mode = self.a, self.mode
         tol, acc_tol = mode["tol"], mode["acceptable_tol"]
         state = {"dw_last": 0.0, "it": 0}
@@ -797,7 +814,7 @@ class _Run:
         for it in range(self.max_iter + 1):
             state["it"] = self.it = it
             if not (np.isfinite(self.f) and np.all(np.isfinite(a["g"]))):
-                raise _Failure("the functions returned NaN or inf", a["v"][:self.n_x], it)
+                raise _Failure(MSG_NAN_FG, a["v"][:self.n_x], it)
             if self.observer is not None:
                 self.observer(it, float(self.f) / self.ev.d_f)
             E0 = self.errors(0.0)[0]
@@ -844,15 +861,54 @@ class _Run:
             self._accepted = None   # a bound moved out: φ there is not the trial's
 
     def _done(self, status, it, message):
-        """The outcome at the current iterate, its multipliers in CasADi's signs
-        (lam_g = y, lam_x = Σ of the upper minus the lower bound multipliers of each
+        """The outcome at the current iterate (_outcome)."""
+        a = self.a
+        return self._outcome(status, it, message, a["v"][:self.n_x], self.f, a["y"], a["w"])
+
+    def _outcome(self, status, it, message, x, f, y, w):
+        """The outcome at the iterate x, f (scaled), y, w: its multipliers in CasADi's
+        signs (lam_g = y, lam_x = Σ of the upper minus the lower bound multipliers of each
         unknown), unscaled."""
-        a, ev, n_x = self.a, self.ev, self.n_x
+        ev, n_x = self.ev, self.n_x
         on_x = self.idx < n_x
-        lam_x = np.bincount(self.idx[on_x], weights=-self.sgn[on_x] * a["w"][on_x],
+        lam_x = np.bincount(self.idx[on_x], weights=-self.sgn[on_x] * w[on_x],
                             minlength=n_x) / ev.d_f
-        return (status, a["v"][:n_x].copy(), float(self.f) / ev.d_f, it, message,
-                (a["y"] * ev.d_g / ev.d_f, lam_x))
+        return (status, x.copy(), float(f) / ev.d_f, it, message,
+                (y * ev.d_g / ev.d_f, lam_x))
+
+    def _iterate_c(self):
+        """The iterations of the Mehrotra mode in one C call (kernel.py, ws_mehrotra_loop):
+        _iterate_python's tests, inertia correction, steps and evaluations, the same
+        arithmetic in the same order (tests/test_fast.py holds the two to the same bits);
+        ~40 us of Python and ctypes per iteration saved. The best acceptable iterate is
+        copied in C (its x, y, w, f) and turned into an outcome here."""
+        mode, a, n_x = self.mode, self.a, self.n_x
+        best_x, best_y, best_w = np.empty(n_x), np.empty_like(a["y"]), np.empty_like(a["w"])
+        p = K.Loop(tol=mode["tol"], acc_tol=mode["acceptable_tol"], tau_min=TAU_MIN,
+                   tau_max=TAU_MAX, mu=WARM_MU_BARRIER if self.warm else mode.get("mu_init", 0.1),
+                   s_max=S_MAX, delta_w_min=DELTA_W_MIN, delta_w_first=DELTA_W_FIRST,
+                   delta_w_max=DELTA_W_MAX, delta_c=DELTA_C, max_iter=self.max_iter,
+                   acceptable_iter=ACCEPTABLE_ITER, best_x=best_x.ctypes.data,
+                   best_y=best_y.ctypes.data, best_w=best_w.ctypes.data, f=self.f)
+        self.C["ws_mehrotra_loop"](ctypes.byref(self.ws), ctypes.byref(p))
+        self.it, self.f, out = p.it, p.f, p.outcome
+        if p.best_it >= 0:
+            self.best = self._outcome(Status.ACCEPTABLE, p.best_it,
+                                      "Solved_To_Acceptable_Level", best_x, p.best_f, best_y,
+                                      best_w)
+        if out == K.LOOP_OPTIMAL:
+            return self._done(Status.OPTIMAL, p.it, "Solve_Succeeded")
+        if out == K.LOOP_ACCEPTABLE:
+            return self._done(Status.ACCEPTABLE, p.it, "Solved_To_Acceptable_Level")
+        if out == K.LOOP_BEST or (out == K.LOOP_MAX_ITER and self.best is not None):
+            return self._best()
+        if out == K.LOOP_MAX_ITER:
+            return self._done(Status.MAX_ITER, self.max_iter, "Maximum_Iterations_Exceeded")
+        x = a["v"][:n_x]
+        if out == K.LOOP_BLOCK:
+            raise _Failure(MSG_BLOCK.format(p.code), x, -1)
+        raise _Failure({K.LOOP_NAN_FG: MSG_NAN_FG, K.LOOP_NAN_K: MSG_NAN_K,
+                        K.LOOP_INERTIA: MSG_INERTIA}[out], x, p.it)
 
     def _mehrotra(self, state):
         """Predictor-corrector step (Mehrotra 1992) with one factorisation: the formulas of

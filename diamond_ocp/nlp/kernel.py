@@ -621,6 +621,107 @@ void ws_alphas(WS* s, double tau, double* ap, double* ad)
     }
     *ap = a; *ad = d;
 }
+
+/* The settings and the outcome of ws_mehrotra_loop (fast._Run._iterate_c) */
+typedef struct {
+    /* in: fast.py's constants and the mode's tolerances */
+    double tol, acc_tol, tau_min, tau_max, mu, s_max;
+    double delta_w_min, delta_w_first, delta_w_max, delta_c;
+    long long max_iter, acceptable_iter;
+    /* the best acceptable iterate's snapshot: v[0..n_x), y, w (buffers of n_x, n_g, nterm) */
+    double *best_x, *best_y, *best_w;
+    /* out */
+    double f, best_f;         /* f at the last iterate, and at the best one */
+    long long it, best_it;    /* the iteration it stopped at; the best's (-1: none) */
+    long long outcome, code;  /* LOOP_* below; code: the failing block function's */
+} LOOP;
+
+enum { LOOP_OPTIMAL, LOOP_ACCEPTABLE, LOOP_BEST, LOOP_MAX_ITER, LOOP_NAN_FG, LOOP_NAN_K,
+       LOOP_INERTIA, LOOP_BLOCK };
+
+/* fast._Run.factor_with_inertia: δ_w grows until the matrix has n_e negative pivots, δ_c
+   where it is singular; the same sequence of trials. Returns 0, or LOOP_NAN_K /
+   LOOP_INERTIA. *dw_last: the δ_w of the last correction (0 before any). */
+static int factor_with_inertia(WS* s, const LOOP* p, double* dw_last)
+{
+    long long neg = 0;
+    double delta_c = 0.0, dw;
+    int status = ws_prepare(s, 0.0, delta_c, &neg), first;
+    if (status == -2) return LOOP_NAN_K;
+    if (status > 0) {
+        delta_c = p->delta_c;
+        status = ws_prepare(s, 0.0, delta_c, &neg);
+    }
+    if (status == 0 && neg == s->n_e) return 0;
+    first = *dw_last == 0.0;
+    if (first) dw = p->delta_w_first;
+    else { dw = *dw_last / 3; if (!(dw > p->delta_w_min)) dw = p->delta_w_min; }
+    while (dw <= p->delta_w_max) {
+        status = ws_prepare(s, dw, delta_c, &neg);
+        if (status > 0 && delta_c == 0.0) { delta_c = p->delta_c; continue; }
+        if (status == 0 && neg == s->n_e) { *dw_last = dw; return 0; }
+        dw *= first ? 100.0 : 8.0;
+    }
+    return LOOP_INERTIA;
+}
+
+/* Python's max(a, b): b only if it is larger (a NaN first argument stays) */
+static double py_max(double a, double b) { return b > a ? b : a; }
+
+/* The interior-point iterations of the Mehrotra mode from the evaluated start, as the
+   Python loop of fast._Run._iterate does them without an observer (it is the reference,
+   and the tests hold the two to the same bits): the termination tests on Ipopt's error
+   (fast._Run._error_of), the acceptable-level counter and the best acceptable iterate
+   (copied into p->best_*), the inertia-corrected factorisation, the predictor-corrector
+   step, the update and the evaluation at the new point. p->outcome says how it ended. */
+void ws_mehrotra_loop(WS* s, LOOP* p)
+{
+    long long it, acceptable = 0, since_best = 0, i;
+    long long n_z = s->nterm > 1 ? s->nterm : 1;
+    double best_E = INFINITY, dw_last = 0.0, f = p->f, e[5], ap, ad;
+    p->best_it = -1;
+    p->code = 0;
+    for (it = 0; it <= p->max_iter; ++it) {
+        double s_d, s_c, E0;
+        int fail;
+        p->it = it;
+        p->f = f;
+        {
+            int finite = isfinite(f);
+            for (i = 0; i < s->n_g && finite; ++i) finite = isfinite(s->g[i]);
+            if (!finite) { p->outcome = LOOP_NAN_FG; return; }
+        }
+        ws_errors(s, 0.0, e);
+        s_d = py_max(p->s_max, (e[3] + e[4]) / (double)(s->n_g + n_z)) / p->s_max;
+        s_c = py_max(p->s_max, e[4] / (double)n_z) / p->s_max;
+        E0 = py_max(py_max(e[0] / s_d, e[1]), e[2] / s_c);
+        if (E0 <= p->tol) { p->outcome = LOOP_OPTIMAL; return; }
+        acceptable = E0 <= p->acc_tol ? acceptable + 1 : 0;
+        if (acceptable >= p->acceptable_iter) { p->outcome = LOOP_ACCEPTABLE; return; }
+        if (E0 <= p->acc_tol && E0 < best_E) {
+            best_E = E0;
+            since_best = 0;
+            p->best_it = it;
+            p->best_f = f;
+            memcpy(p->best_x, s->v, s->n_x * sizeof(double));
+            memcpy(p->best_y, s->y, s->n_g * sizeof(double));
+            memcpy(p->best_w, s->w, s->nterm * sizeof(double));
+        } else ++since_best;
+        if (p->best_it >= 0 && since_best >= p->acceptable_iter) {
+            p->outcome = LOOP_BEST;
+            return;
+        }
+        if (it == p->max_iter) break;
+        fail = factor_with_inertia(s, p, &dw_last);
+        if (fail) { p->outcome = fail; return; }
+        ws_mehrotra(s, p->tau_min, p->tau_max, &ap, &ad);
+        /* the equality multipliers move with the dual step (fast._Run._iterate) */
+        ws_update(s, ap, ad, ad, p->mu, 0.0);
+        fail = ws_evaluate(s, s->v, s->g, &f, 1, 1);
+        if (fail) { p->code = fail; p->outcome = LOOP_BLOCK; return; }
+    }
+    p->outcome = LOOP_MAX_ITER;
+}
 """
 
 _PTR_FIELDS = ("idx", "sgn", "pos_x", "pos_e", "free_idx", "diag_free", "diag_fixed",
@@ -665,6 +766,22 @@ class Workspace(ctypes.Structure):
                 + [("nrun", _L * MAX_BLOCKS)])
 
 
+class Loop(ctypes.Structure):
+    """ws_mehrotra_loop's settings and outcome (the C struct LOOP)."""
+    _fields_ = ([(k, ctypes.c_double) for k in ("tol", "acc_tol", "tau_min", "tau_max", "mu",
+                                                 "s_max", "delta_w_min", "delta_w_first",
+                                                 "delta_w_max", "delta_c")]
+                + [(k, _L) for k in ("max_iter", "acceptable_iter")]
+                + [(k, _P) for k in ("best_x", "best_y", "best_w")]
+                + [(k, ctypes.c_double) for k in ("f", "best_f")]
+                + [(k, _L) for k in ("it", "best_it", "outcome", "code")])
+
+
+# ws_mehrotra_loop's outcomes (LOOP.outcome), in the order of the C enum
+(LOOP_OPTIMAL, LOOP_ACCEPTABLE, LOOP_BEST, LOOP_MAX_ITER, LOOP_NAN_FG, LOOP_NAN_K,
+ LOOP_INERTIA, LOOP_BLOCK) = range(8)
+
+
 @lru_cache(maxsize=1)
 def compiled_library():
     """The kernel's CompiledLibrary (band LDLᵀ and the iteration's linear algebra)."""
@@ -701,6 +818,7 @@ def library():
                              ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)],
              None),
             ("ws_mean", [_P, _L], ctypes.c_double),
+            ("ws_mehrotra_loop", [ctypes.POINTER(Workspace), ctypes.POINTER(Loop)], None),
             ("ws_theta_phi", [ctypes.POINTER(Workspace), _P, _P, ctypes.c_double,
                               ctypes.c_double, _P], None)):
         f = lib.symbol(name)
