@@ -610,14 +610,53 @@ void ws_mehrotra(WS* s, double tau_min, double tau_max, double* ap, double* ad)
 }
 
 /* fraction to the boundary: the largest steps <= 1 keeping gap + a dgap >= (1-tau) gap
-   and w + a dw >= (1-tau) w */
+   and w + a dw >= (1-tau) w: a = min(1, min over dgap < 0 of -tau gap / dgap), d alike.
+
+   A term can lower the running minimum a only if its quotient x = fl(p / -dgap), p =
+   fl(tau gap), is below a. Where p > fl(a (-dgap)), p exceeds the exact product a (-dgap)
+   (a float above the rounded product is above the product), so p / -dgap > a and its
+   rounding x >= a: the term is passed over without its division. A term with dgap >= 0
+   (product <= 0 < p) is passed over too. That screen is done four terms at a time with
+   vector products (GCC/Clang vector extensions of two doubles: SSE2 or NEON without
+   flags), and nearly
+   every group passes it whole (a falls below a term's quotient only a few times in a
+   pass); a group that does not takes the original test and division term by term with
+   the running a (which is <= the a of the screen, so the screen passed over nothing it
+   would take). a and d are thus the same bits as the plain loop's, for ~0.5 ns instead of
+   ~3 ns per term (a division and a branch on the sign of dgap taken at random). */
+typedef double v2d __attribute__((vector_size(16), aligned(8)));   /* unaligned loads */
+typedef long long v2l __attribute__((vector_size(16)));
+
+static inline void alpha_term(double tau, double val, double dv, double* a)
+{
+    if (dv < 0) { double x = -tau * val / dv; if (x < *a) *a = x; }
+}
+
+/* -1 in both lanes where terms k, k+1 pass the screen (val and dv: gap and dgap, or w and
+   dw) */
+#define ALPHA_SCREEN(val, dv, k, a) (tau * *(const v2d*)((val) + (k)) > \
+                                     (a) * -*(const v2d*)((dv) + (k)))
+
 void ws_alphas(WS* s, double tau, double* ap, double* ad)
 {
-    long long k;
+    long long k, j, nterm = s->nterm;
+    const double* restrict gap = s->gap;
+    const double* restrict dgap = s->dgap;
+    const double* restrict w = s->w;
+    const double* restrict dw = s->dw;
     double a = 1.0, d = 1.0;
-    for (k = 0; k < s->nterm; ++k) {
-        if (s->dgap[k] < 0) { double x = -tau * s->gap[k] / s->dgap[k]; if (x < a) a = x; }
-        if (s->dw[k] < 0) { double x = -tau * s->w[k] / s->dw[k]; if (x < d) d = x; }
+    for (k = 0; k + 4 <= nterm; k += 4) {
+        v2l pass = ALPHA_SCREEN(gap, dgap, k, a) & ALPHA_SCREEN(gap, dgap, k + 2, a)
+                   & ALPHA_SCREEN(w, dw, k, d) & ALPHA_SCREEN(w, dw, k + 2, d);
+        if (__builtin_expect((pass[0] & pass[1]) != -1, 0))
+            for (j = k; j < k + 4; ++j) {
+                alpha_term(tau, gap[j], dgap[j], &a);
+                alpha_term(tau, w[j], dw[j], &d);
+            }
+    }
+    for (; k < nterm; ++k) {
+        alpha_term(tau, gap[k], dgap[k], &a);
+        alpha_term(tau, w[k], dw[k], &d);
     }
     *ap = a; *ad = d;
 }
