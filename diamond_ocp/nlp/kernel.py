@@ -32,6 +32,14 @@ _C = r"""
 #include <string.h>
 #define NB 4
 
+/* two doubles (GCC/Clang vector extensions: SSE2 or NEON without flags), loaded from and
+   stored to any 8-byte aligned address; each lane's arithmetic is the scalar IEEE
+   operation (no contraction), so a loop written with them gives the scalar loop's bits.
+   gcc -O2 vectorises no loop of unknown length by itself (its very-cheap cost model). */
+typedef double v2d __attribute__((vector_size(16), aligned(8)));
+typedef long long v2l __attribute__((vector_size(16)));
+#define V2(p) (*(v2d*)(p))
+
 typedef struct {
     long long n_x, n_g, nv, nterm, n_kkt, m, nb;
     const long long *idx; const double *sgn;
@@ -455,7 +463,14 @@ void ws_residual(WS* s, const double* v, const double* g, double* out)
 
 /* the Newton step for the targets mu (nterm) and the constraint residuals c (n_g; computed
    at the current point unless use_c): dv, dy, dw, dgap */
-void ws_direction(WS* s, int use_c)
+static void direction(WS* s, int use_c, int mu_zero);
+void ws_direction(WS* s, int use_c) { direction(s, use_c, 0); }
+
+/* ws_direction; mu_zero: every mu[k] is +0 and every inv_gap[k] finite (ws_mehrotra's
+   affine step, after a factorisation that succeeded: a gap without a finite reciprocal
+   puts inf or NaN into K). The scatter into rb then adds only ±0 to the +0 of the memset,
+   which leaves +0: it is skipped. */
+static void direction(WS* s, int use_c, int mu_zero)
 {
     long long i, k, b, r, n_x = s->n_x, n_g = s->n_g, n_kkt = s->n_kkt, nterm = s->nterm;
     const long long* restrict idx = s->idx;
@@ -481,7 +496,8 @@ void ws_direction(WS* s, int use_c)
     double* restrict dy = s->dy;
     double scale, err;
     memset(rb, 0, s->nv * sizeof(double));
-    for (k = 0; k < nterm; ++k) rb[idx[k]] += sgn[k] * mu[k] * inv_gap[k];
+    if (!mu_zero)
+        for (k = 0; k < nterm; ++k) rb[idx[k]] += sgn[k] * mu[k] * inv_gap[k];
     if (!use_c) ws_residual(s, s->v, s->g, c);
     /* tg = D t_I, t_I = r_I + r_s / sig_s, r_I = -c, r_s = y + rb_s (inequality rows) */
     for (i = 0; i < n_g; ++i)
@@ -543,10 +559,12 @@ void ws_direction(WS* s, int use_c)
         const double* restrict gap = s->gap;
         double* restrict dgap = s->dgap;
         double* restrict dw = s->dw;
-        for (k = 0; k < nterm; ++k) {
-            dgap[k] = sgn[k] * dv[idx[k]];
-            dw[k] = (mu[k] - wv[k] * gap[k] - wv[k] * dgap[k]) * inv_gap[k];
-        }
+        for (k = 0; k < nterm; ++k) dgap[k] = sgn[k] * dv[idx[k]];
+        /* dw[k] = (mu[k] - wv[k] gap[k] - wv[k] dgap[k]) inv_gap[k], two terms at a time */
+        for (k = 0; k + 2 <= nterm; k += 2)
+            V2(dw + k) = (V2(mu + k) - V2(wv + k) * V2(gap + k) - V2(wv + k) * V2(dgap + k))
+                         * V2(inv_gap + k);
+        for (; k < nterm; ++k) dw[k] = (mu[k] - wv[k] * gap[k] - wv[k] * dgap[k]) * inv_gap[k];
     }
 }
 
@@ -596,13 +614,13 @@ void ws_mehrotra(WS* s, double tau_min, double tau_max, double* ap, double* ad)
     for (k = 0; k < nterm; ++k) mu[k] = wv[k] * gap[k];
     mu0 = ws_mean(mu, nterm);
     for (k = 0; k < nterm; ++k) mu[k] = 0.0;
-    ws_direction(s, 0);
+    direction(s, 0, 1);
     ws_alphas(s, 1.0, &a1, &d1);
     for (k = 0; k < nterm; ++k) mu[k] = (gap[k] + a1 * dgap[k]) * (wv[k] + d1 * dw[k]);
     mu_aff = ws_mean(mu, nterm);
     sigma = mu0 > 0 ? pow(mu_aff / mu0, 3.0) : 0.0;
     for (k = 0; k < nterm; ++k) mu[k] = sigma * mu0 - dgap[k] * dw[k];
-    ws_direction(s, 1);   /* c: the residuals the affine direction computed (same point) */
+    direction(s, 1, 0);   /* c: the residuals the affine direction computed (same point) */
     tau = 1.0 - mu0;
     if (!(tau > tau_min)) tau = tau_min;   /* max(TAU_MIN, 1 - mu) */
     if (tau_max < tau) tau = tau_max;      /* min(., TAU_MAX) */
@@ -624,8 +642,6 @@ void ws_mehrotra(WS* s, double tau_min, double tau_max, double* ap, double* ad)
    the running a (which is <= the a of the screen, so the screen passed over nothing it
    would take). a and d are thus the same bits as the plain loop's, for ~0.5 ns instead of
    ~3 ns per term (a division and a branch on the sign of dgap taken at random). */
-typedef double v2d __attribute__((vector_size(16), aligned(8)));   /* unaligned loads */
-typedef long long v2l __attribute__((vector_size(16)));
 
 static inline void alpha_term(double tau, double val, double dv, double* a)
 {
