@@ -139,7 +139,8 @@ int ws_evaluate(WS* s, const double* x, double* g, double* f, int derivs, int he
         if (derivs) {
             double* restrict J = s->J[b];
             const double* restrict dJ = s->dJ[b];
-            for (k = 0; k < nc * nJ; ++k) J[k] *= dJ[k];
+            for (k = 0; k + 2 <= nc * nJ; k += 2) V2(J + k) = V2(J + k) * V2(dJ + k);
+            for (; k < nc * nJ; ++k) J[k] *= dJ[k];
         }
         if (s->fo[b]) {
             out[0] = s->fob[b]; out_st[0] = 1;
@@ -245,8 +246,16 @@ void ws_theta_phi(WS* s, const double* v, const double* g, double f, double mu, 
 long long ws_update(WS* s, double ap, double ay, double ad, double mu, double clip)
 {
     long long i, k, moved = 0;
-    for (i = 0; i < s->nv; ++i) s->v[i] += ap * s->dv[i];
-    for (i = 0; i < s->n_g; ++i) s->y[i] += ay * s->dy[i];
+    {   /* two at a time (the same operations per lane) */
+        double* restrict v = s->v;
+        double* restrict y = s->y;
+        const double* restrict dv = s->dv;
+        const double* restrict dy = s->dy;
+        for (i = 0; i + 2 <= s->nv; i += 2) V2(v + i) = V2(v + i) + ap * V2(dv + i);
+        for (; i < s->nv; ++i) v[i] += ap * dv[i];
+        for (i = 0; i + 2 <= s->n_g; i += 2) V2(y + i) = V2(y + i) + ay * V2(dy + i);
+        for (; i < s->n_g; ++i) y[i] += ay * dy[i];
+    }
     for (k = 0; k < s->nterm; ++k) {
         double wk = s->w[k] + ad * s->dw[k];
         double vk = s->v[s->idx[k]], bk = s->bnd[k];
@@ -578,11 +587,14 @@ static double pairwise_sum(const double* a, long long n)
         for (i = 0; i < n; ++i) res += a[i];
         return res;
     } else if (n <= 128) {
-        long long i, j;
+        long long i;
         double r[8], res;
-        for (j = 0; j < 8; ++j) r[j] = a[j];
-        for (i = 8; i < n - (n % 8); i += 8)
-            for (j = 0; j < 8; ++j) r[j] += a[i + j];
+        /* the eight accumulators as four pairs of lanes: the same additions */
+        v2d r01 = V2(a), r23 = V2(a + 2), r45 = V2(a + 4), r67 = V2(a + 6);
+        for (i = 8; i < n - (n % 8); i += 8) {
+            r01 += V2(a + i); r23 += V2(a + i + 2); r45 += V2(a + i + 4); r67 += V2(a + i + 6);
+        }
+        V2(r) = r01; V2(r + 2) = r23; V2(r + 4) = r45; V2(r + 6) = r67;
         res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
         for (; i < n; ++i) res += a[i];
         return res;
@@ -611,15 +623,20 @@ void ws_mehrotra(WS* s, double tau_min, double tau_max, double* ap, double* ad)
     const double* restrict dgap = s->dgap;
     const double* restrict dw = s->dw;
     double mu0, mu_aff, sigma, a1, d1, tau;
-    for (k = 0; k < nterm; ++k) mu[k] = wv[k] * gap[k];
+    /* the per-term products two at a time (the same operations per lane) */
+    for (k = 0; k + 2 <= nterm; k += 2) V2(mu + k) = V2(wv + k) * V2(gap + k);
+    for (; k < nterm; ++k) mu[k] = wv[k] * gap[k];
     mu0 = ws_mean(mu, nterm);
     for (k = 0; k < nterm; ++k) mu[k] = 0.0;
     direction(s, 0, 1);
     ws_alphas(s, 1.0, &a1, &d1);
-    for (k = 0; k < nterm; ++k) mu[k] = (gap[k] + a1 * dgap[k]) * (wv[k] + d1 * dw[k]);
+    for (k = 0; k + 2 <= nterm; k += 2)
+        V2(mu + k) = (V2(gap + k) + a1 * V2(dgap + k)) * (V2(wv + k) + d1 * V2(dw + k));
+    for (; k < nterm; ++k) mu[k] = (gap[k] + a1 * dgap[k]) * (wv[k] + d1 * dw[k]);
     mu_aff = ws_mean(mu, nterm);
     sigma = mu0 > 0 ? pow(mu_aff / mu0, 3.0) : 0.0;
-    for (k = 0; k < nterm; ++k) mu[k] = sigma * mu0 - dgap[k] * dw[k];
+    for (k = 0; k + 2 <= nterm; k += 2) V2(mu + k) = sigma * mu0 - V2(dgap + k) * V2(dw + k);
+    for (; k < nterm; ++k) mu[k] = sigma * mu0 - dgap[k] * dw[k];
     direction(s, 1, 0);   /* c: the residuals the affine direction computed (same point) */
     tau = 1.0 - mu0;
     if (!(tau > tau_min)) tau = tau_min;   /* max(TAU_MIN, 1 - mu) */
