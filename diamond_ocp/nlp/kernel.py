@@ -81,6 +81,7 @@ typedef struct {
        ordered so): run_r, run_p, run_n (the run's length) for nrun runs */
     const long long *run_r[NB], *run_p[NB], *run_n[NB];
     long long nrun[NB];
+    const long long *e_rows;   /* the equality rows, ascending (n_e of them) */
 } WS;
 
 /* the gathers' inner sums with the term count N a compile-time constant (the cases of
@@ -525,10 +526,20 @@ static void direction(WS* s, int use_c, int mu_zero)
         GROUPED_GATHER(s->xg_grp, s->xg_ngrp, TX_SUM, xr)
     }
     for (i = 0; i < n_x; ++i) rhs[pos_x[i]] = fixed[i] ? 0.0 : tx[i];
-    for (i = 0; i < n_g; ++i) if (eq[i]) rhs[pos_e[i]] = -c[i];
-    /* solve with iterative refinement against K */
-    scale = 0.0;
-    for (i = 0; i < n_kkt; ++i) { double a = fabs(rhs[i]); if (a > scale) scale = a; }
+    /* the equality rows from their list, not a test of every row (the same stores) */
+    for (k = 0; k < s->n_e; ++k) { i = s->e_rows[k]; rhs[pos_e[i]] = -c[i]; }
+    /* solve with iterative refinement against K; scale: max |rhs| in two running maxima
+       (the largest value whatever the order; a NaN is passed over by both) */
+    {
+        double s0 = 0.0, s1 = 0.0;
+        for (i = 0; i + 2 <= n_kkt; i += 2) {
+            double a0 = fabs(rhs[i]), a1 = fabs(rhs[i + 1]);
+            if (a0 > s0) s0 = a0;
+            if (a1 > s1) s1 = a1;
+        }
+        if (i < n_kkt) { double a = fabs(rhs[i]); if (a > s0) s0 = a; }
+        scale = s1 > s0 ? s1 : s0;
+    }
     scale = s->refine_tol * (1.0 + scale);
     memcpy(sol, rhs, n_kkt * sizeof(double));
     band_solve(n_kkt, s->m, s->A, sol);
@@ -835,7 +846,8 @@ class Workspace(ctypes.Structure):
                 + [("P", _P * MAX_BLOCKS)]
                 + [(k, _L) for k in ("kg_ngrp", "xg_ngrp", "rg_ngrp")]
                 + [(k, _P * MAX_BLOCKS) for k in _RUN_PTRS]
-                + [("nrun", _L * MAX_BLOCKS)])
+                + [("nrun", _L * MAX_BLOCKS)]
+                + [("e_rows", _P)])
 
 
 class Loop(ctypes.Structure):
@@ -963,4 +975,5 @@ def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: floa
     ws.refine = refine
     ws.refine_tol = refine_tol
     ws.slack_move = slack_move
+    ws.e_rows = ptr(np.flatnonzero(arrays["eq"]), np.int64)
     return keep
