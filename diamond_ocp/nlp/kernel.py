@@ -24,8 +24,12 @@ from .band import C_SOURCE, BandKernel
 MAX_BLOCKS = 4
 # -O2 (gcc 12, N = 200 battery): band LDLᵀ 27 us (-O1 33, -O3 66: its vectorised loops of
 # m ~ 8 terms are slower), ws_prepare 65 us (-O1 77). Without -ffast-math or contraction the
-# results are the same bits at every level.
-OPT_FLAGS = ["-O2", "-fno-math-errno"]
+# results are the same bits at every level. Functions and loops aligned: without, an edit
+# of one function moved ws_prepare (unchanged) in the library and made it 4-6 % slower
+# (gcc 12, Xeon; in-process A/B); aligned it kept its time and ws_evaluate, ws_update took
+# 5-10 % less. Layout only (the same code, the same bits); clang ignores the loop one if it
+# does not know it (a warning).
+OPT_FLAGS = ["-O2", "-fno-math-errno", "-falign-functions=64", "-falign-loops=32"]
 
 _C = r"""
 #include <math.h>
