@@ -76,7 +76,9 @@ def _sinhc(z: np.ndarray) -> np.ndarray:
     boolean indexing (~3 times faster on the ~200 entries of a grid's intervals)."""
     z = np.asarray(z, dtype=float)
     r = np.sqrt(np.abs(z))
-    with np.errstate(over="ignore"):
+    # both branches everywhere: sinh overflows and sin(inf) is NaN on the other branch's
+    # entries (the bisection of the interval times doubles its bracket up to there)
+    with np.errstate(over="ignore", invalid="ignore"):
         big = np.where(z > 0, np.sinh(r), np.sin(r)) / np.where(r > 0, r, 1)
     series = 1 + z / 6 * (1 + z / 20 * (1 + z / 42))
     return np.where(np.abs(z) < 1e-3, series, big)

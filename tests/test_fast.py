@@ -289,3 +289,18 @@ def test_band_cases_agree_with_the_numpy_reference(m):
         K_[:t, t] = 0.0
     r = bk.matvec(K_, x1) - b
     assert np.max(np.abs(r)) < 1e-9 * (1 + np.max(np.abs(b)))
+
+
+def test_a_reused_frame_gives_the_same_bits_as_a_fresh_one(battery):
+    """Runs on one structure reuse its arrays and C workspace (fast._Frame): a task solved
+    after others gives the same bits as in a new planner, convex and jerk."""
+    p = fixed(battery)
+    place = [p.path.place[0] - 0.03, p.path.place[1]]
+    for method in ("convex", "jerk"):
+        fresh = Planner(p, cache=0).plan(place=place, method=method)
+        planner = Planner(p, cache=0)
+        planner.plan(method=method)
+        again = planner.plan(place=place, method=method)
+        assert again.traversal_time == fresh.traversal_time, method
+        assert again.iterations == fresh.iterations, method
+        np.testing.assert_array_equal(again.profile.a, fresh.profile.a)

@@ -190,6 +190,7 @@ class _KKT:
             self.flat.append(flats)
         free = ~fixed
         self._plans = None
+        self.frames: dict = {}   # idle _Frames of runs on this layout, by bound terms
         self.diag_free = self.pos_x[free] * w
         self.diag_fixed = self.pos_x[fixed] * w
         self.diag_e = self.pos_e[rows_e] * w
@@ -464,6 +465,20 @@ class FastSolver:
                                "kkt_size": kkt.n, "restart": restart,
                                "warm": warm_start})
 
+    @staticmethod
+    def frame(kkt, ev, idx, sgn, fixed) -> _Frame:
+        """An idle frame of this layout and bound terms, zeroed, or a new one."""
+        idle = kkt.frames.get(_Frame.key_of(idx, sgn))
+        if idle:
+            fr = idle.pop()
+            fr.zero()
+            return fr
+        return _Frame(kkt, ev, idx, sgn, fixed)
+
+    @staticmethod
+    def give_back(fr: _Frame) -> None:
+        fr.kkt.frames.setdefault(fr.key, []).append(fr)
+
     def _run(self, kkt, blocks, data, mode, max_iter, observer, push=None,
              warm: bool = False):
         """One interior-point run from data.x0, pushed inside the bounds by push (Ipopt's
@@ -474,18 +489,24 @@ class FastSolver:
         pf = {} if push is None else {"push": push, "frac": push}
         if warm:
             pf = {"push": WARM_PUSH, "frac": WARM_PUSH, "warm": True}
+        run = None
         try:
             with np.errstate(all="ignore"):
-                return _Run(self, kkt, ev, data, mode, max_iter, observer, **pf).run()
+                run = _Run(self, kkt, ev, data, mode, max_iter, observer, **pf)
+                return run.run()   # its arrays are copies: the frame can go back
         except _Failure as exc:
             return (Status.FAILED, exc.x, float("nan"), exc.iterations, str(exc), None)
+        finally:
+            if run is not None:
+                self.give_back(run.frame)
 
 
 
 class _Failure(Exception):
     def __init__(self, message, x, iterations):
         super().__init__(message)
-        self.x, self.iterations = x, iterations
+        # a copy: x is a view into the run's frame, which the next run reuses
+        self.x, self.iterations = np.array(x, dtype=float), iterations
 
 
 # the failures' messages (both loops of _Run)
@@ -493,6 +514,102 @@ MSG_NAN_FG = "the functions returned NaN or inf"
 MSG_NAN_K = "the Newton matrix holds NaN or inf"
 MSG_INERTIA = "no inertia correction gave a descent direction"
 MSG_BLOCK = "a block function failed (code {})"
+
+
+class _Frame:
+    """What a run on one structure and bound pattern allocates: the state and scratch
+    arrays, the block buffers and the C workspace pointing at them (kernel.fill), built
+    once. A run takes a frame from its solver's pool (FastSolver.frame) and gives it back
+    at its end, so two runs at the same time never share one; every array is zeroed when it
+    is taken, so a run starts from the same numbers as with fresh arrays. Pointing the
+    workspace at ~50 arrays and planning the blocks cost ~0.6 ms a run at N = 200."""
+
+    def __init__(self, kkt, ev, idx, sgn, fixed):
+        n_x, n_g = ev.n_x, ev.n_g
+        self.kkt, self.key = kkt, _Frame.key_of(idx, sgn)
+        nv = n_x + n_g
+        nt, nk, w = len(idx), kkt.n, kkt.m + 1
+        z = np.zeros
+        self.a = {"v": z(nv), "y": z(n_g), "w": z(nt), "gap": z(nt), "g": z(n_g),
+                  "grad": z(n_x), "Jty": z(n_x), "b_eq": z(n_g),
+                  "K": z(nk * w + 1), "A": z(nk * w), "tiny": z(nk), "sig": z(nv),
+                  "sig_s": z(n_g), "D": z(n_g), "inv_gap": z(nt), "inv_sig_s": z(n_g),
+                  "rhs": z(nk), "sol": z(nk), "res": z(nk),
+                  "tx": z(n_x), "tg": z(n_g), "rb": z(nv), "c": z(n_g),
+                  "dv": z(nv), "dy": z(n_g), "dw": z(nt), "dgap": z(nt), "mu": z(nt)}
+        self.bnd = z(nt)
+        self.blocks = []
+
+        def address(colfun):
+            return None if colfun is None else ctypes.cast(colfun._cfun, ctypes.c_void_p).value
+
+        plans = kkt.plans(ev.blocks)
+        self.buf = z(plans["buf_size"])
+
+        def view(start, shape):
+            return self.buf[start:start + shape[0] * shape[1]].reshape(shape)
+
+        for it, q, d_blk, dJ, (fh, fp, fe), lay in zip(ev.blocks.items, ev.q, ev._d_blk,
+                                                       ev._dJ, kkt.flat, plans["layout"]):
+            nc, R = it["row"].shape
+            nz = it["var"].shape[1]
+            ng = it["G_var"].shape[1] if it["fo"] is not None else 0
+            self.blocks.append({
+                "ncopy": nc, "R": R, "nnzJ": it["J_row"].shape[1], "nnzH": fh.shape[1],
+                "npair": len(it["pair_p"]), "J_row": it["J_row"], "J_var": it["J_var"],
+                "row": it["row"], "flatH": fh, "flatE": fe, "flatP": fp, "pp": it["pair_p"],
+                "pq": it["pair_q"], "pr": it["pair_r"],
+                "J": view(lay["J"], (nc, it["J_row"].shape[1])),
+                "H": view(lay["H"], (nc, fh.shape[1])), "P": view(lay["P"], (nc, fp.shape[1])),
+                "Drow": z((nc, R)), "fj": address(it["fj"]), "fo": address(it["fo"]),
+                "fh": address(it["fh"]), "nz": nz, "nq": q.shape[1], "ngrad": ng,
+                "var": it["var"], "G_var": it["G_var"] if ng else None,
+                # the run's numbers (set_data points the workspace at each run's own)
+                "q": np.ascontiguousarray(q), "d_blk": np.ascontiguousarray(d_blk),
+                "dJ": np.ascontiguousarray(dJ),
+                "zb": z((nc, nz)), "rows": z((nc, R)), "lam": z((nc, R)),
+                "gob": z((nc, ng)) if ng else None, "fob": z(nc) if ng else None})
+        self.ws = K.Workspace()
+        free = ~fixed
+        sizes = {"n_x": n_x, "n_g": n_g, "nv": nv, "nterm": nt, "n_kkt": nk,
+                 "m": kkt.m, "nb": len(self.blocks), "n_free": int(free.sum()),
+                 "n_fixed": int(fixed.sum()), "n_e": kkt.n_eq}
+        arrays = dict(self.a, idx=idx, sgn=sgn, bnd=self.bnd, pos_x=kkt.pos_x,
+                      pos_e=np.where(kkt.pos_e >= 0, kkt.pos_e, 0),
+                      free_idx=np.flatnonzero(free),
+                      diag_free=kkt.diag_free, diag_fixed=kkt.diag_fixed, diag_e=kkt.diag_e,
+                      eq=kkt.eq, ineq=kkt.ineq, fixed=fixed, buf=self.buf,
+                      **{k: v for k, v in plans.items() if k not in ("layout", "buf_size")})
+        self._keep = K.fill(self.ws, arrays, self.blocks, sizes, PIVOT_REL, REFINE_STEPS,
+                            REFINE_TOL, SLACK_MOVE)
+        self._scratch = [self.buf] + [blk[k] for blk in self.blocks
+                                      for k in ("Drow", "zb", "rows", "lam", "gob", "fob")
+                                      if blk[k] is not None]
+
+    @staticmethod
+    def key_of(idx, sgn) -> tuple:
+        """A frame serves runs on one Newton-matrix layout (its _KKT keeps them) with the
+        same bound terms."""
+        return idx.tobytes(), sgn.tobytes()
+
+    def zero(self) -> None:
+        for arr in self.a.values():
+            arr.fill(0.0)
+        self.bnd.fill(0.0)
+        for arr in self._scratch:
+            arr.fill(0.0)
+
+    def set_data(self, ev) -> list:
+        """The workspace pointed at this run's parameters and scaling (ev); returns them
+        (keep them alive while the run lasts)."""
+        keep = []
+        for b, (q, d_blk, dJ) in enumerate(zip(ev.q, ev._d_blk, ev._dJ)):
+            for name, arr in (("q", q), ("d_blk", d_blk), ("dJ", dJ)):
+                arr = np.ascontiguousarray(arr, dtype=np.float64)
+                keep.append(arr)
+                getattr(self.ws, name)[b] = arr.ctypes.data
+        self.ws.d_f = ev.d_f
+        return keep
 
 
 class _Run:
@@ -536,58 +653,17 @@ class _Run:
         self.free = ~fixed
         self.lo_s = np.where(kkt.ineq, ls, -np.inf)
         self.hi_s = np.where(kkt.ineq, us, np.inf)
-        nt, nk, w = len(self.idx), kkt.n, kkt.m + 1
-        z = np.zeros
-        self.a = {"v": z(self.nv), "y": z(n_g), "w": z(nt), "gap": z(nt), "g": z(n_g),
-                  "grad": z(n_x), "Jty": z(n_x), "b_eq": np.where(kkt.eq, ls, 0.0),
-                  "K": z(nk * w + 1), "A": z(nk * w), "tiny": z(nk), "sig": z(self.nv),
-                  "sig_s": z(n_g), "D": z(n_g), "inv_gap": z(nt), "inv_sig_s": z(n_g),
-                  "rhs": z(nk), "sol": z(nk), "res": z(nk),
-                  "tx": z(n_x), "tg": z(n_g), "rb": z(self.nv), "c": z(n_g),
-                  "dv": z(self.nv), "dy": z(n_g), "dw": z(nt), "dgap": z(nt), "mu": z(nt)}
+        # the arrays and the C workspace of this structure and bound pattern (a frame of the
+        # solver's pool, zeroed: the same start as fresh arrays), with this run's numbers
+        self.frame = solver.frame(kkt, ev, self.idx, self.sgn, fixed)
+        fr = self.frame
+        self.a, self.blocks, self.buf, self.ws = fr.a, fr.blocks, fr.buf, fr.ws
+        fr.bnd[:] = self.bnd
+        self.bnd = fr.bnd   # ws_update moves a bound whose gap is lost in its digits
+        self.a["b_eq"][:] = np.where(kkt.eq, ls, 0.0)
         self.a["v"][:n_x] = x
         self.b_eq = self.a["b_eq"]
-        self.blocks = []
-
-        def address(colfun):
-            return None if colfun is None else ctypes.cast(colfun._cfun, ctypes.c_void_p).value
-
-        plans = kkt.plans(ev.blocks)
-        self.buf = z(plans["buf_size"])
-
-        def view(start, shape):
-            return self.buf[start:start + shape[0] * shape[1]].reshape(shape)
-
-        for it, q, d_blk, dJ, (fh, fp, fe), lay in zip(ev.blocks.items, ev.q, ev._d_blk,
-                                                       ev._dJ, kkt.flat, plans["layout"]):
-            nc, R = it["row"].shape
-            nz = it["var"].shape[1]
-            ng = it["G_var"].shape[1] if it["fo"] is not None else 0
-            self.blocks.append({
-                "ncopy": nc, "R": R, "nnzJ": it["J_row"].shape[1], "nnzH": fh.shape[1],
-                "npair": len(it["pair_p"]), "J_row": it["J_row"], "J_var": it["J_var"],
-                "row": it["row"], "flatH": fh, "flatE": fe, "flatP": fp, "pp": it["pair_p"],
-                "pq": it["pair_q"], "pr": it["pair_r"],
-                "J": view(lay["J"], (nc, it["J_row"].shape[1])),
-                "H": view(lay["H"], (nc, fh.shape[1])), "P": view(lay["P"], (nc, fp.shape[1])),
-                "Drow": z((nc, R)), "fj": address(it["fj"]), "fo": address(it["fo"]),
-                "fh": address(it["fh"]), "nz": nz, "nq": q.shape[1], "ngrad": ng,
-                "var": it["var"], "G_var": it["G_var"] if ng else None, "q": q,
-                "d_blk": np.ascontiguousarray(d_blk), "dJ": np.ascontiguousarray(dJ),
-                "zb": z((nc, nz)), "rows": z((nc, R)), "lam": z((nc, R)),
-                "gob": z((nc, ng)) if ng else None, "fob": z(nc) if ng else None})
-        self.ws = K.Workspace()
-        sizes = {"n_x": n_x, "n_g": n_g, "nv": self.nv, "nterm": nt, "n_kkt": nk,
-                 "m": kkt.m, "nb": len(self.blocks), "n_free": int(self.free.sum()),
-                 "n_fixed": int(fixed.sum()), "n_e": kkt.n_eq}
-        arrays = dict(self.a, idx=self.idx, sgn=self.sgn, bnd=self.bnd, pos_x=kkt.pos_x,
-                      pos_e=np.where(kkt.pos_e >= 0, kkt.pos_e, 0), free_idx=np.flatnonzero(self.free),
-                      diag_free=kkt.diag_free, diag_fixed=kkt.diag_fixed, diag_e=kkt.diag_e,
-                      eq=kkt.eq, ineq=kkt.ineq, fixed=fixed, buf=self.buf,
-                      **{k: v for k, v in plans.items() if k not in ("layout", "buf_size")})
-        self._keep = K.fill(self.ws, arrays, self.blocks, sizes, PIVOT_REL, REFINE_STEPS,
-                            REFINE_TOL, SLACK_MOVE)
-        self.ws.d_f = ev.d_f
+        self._keep = fr.set_data(ev)
         self._neg = ctypes.c_longlong(0)
         self._ap, self._ad = ctypes.c_double(0.0), ctypes.c_double(0.0)
         self._f = ctypes.c_double(0.0)
