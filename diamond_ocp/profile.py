@@ -72,16 +72,19 @@ class ConstantAccelerationProfile(_Timed):
 
 def _sinhc(z: np.ndarray) -> np.ndarray:
     """sinh(√z)/√z for z ≥ 0 and sin(√−z)/√−z for z < 0 (entire in z), stable near 0
-    (a series below |z| = 1e-3). Every branch on the whole array, then one choice: no
-    boolean indexing (~3 times faster on the ~200 entries of a grid's intervals)."""
+    (its series below |z| = 1e-3, which most entries are: the series on every entry, the
+    transcendental forms only on the others)."""
     z = np.asarray(z, dtype=float)
-    r = np.sqrt(np.abs(z))
-    # both branches everywhere: sinh overflows and sin(inf) is NaN on the other branch's
-    # entries (the bisection of the interval times doubles its bracket up to there)
-    with np.errstate(over="ignore", invalid="ignore"):
-        big = np.where(z > 0, np.sinh(r), np.sin(r)) / np.where(r > 0, r, 1)
-    series = 1 + z / 6 * (1 + z / 20 * (1 + z / 42))
-    return np.where(np.abs(z) < 1e-3, series, big)
+    out = 1 + z / 6 * (1 + z / 20 * (1 + z / 42))
+    big = np.flatnonzero(~(np.abs(z) < 1e-3))   # NaN included
+    if len(big):
+        zl = z[big]
+        r = np.sqrt(np.abs(zl))
+        # both forms on those entries: sinh overflows and sin(inf) is NaN on the other
+        # form's ones (the bisection of the interval times doubles its bracket up to there)
+        with np.errstate(over="ignore", invalid="ignore"):
+            out[big] = np.where(zl > 0, np.sinh(r), np.sin(r)) / r
+    return out
 
 
 def _cosh(z: np.ndarray) -> np.ndarray:
