@@ -514,6 +514,11 @@ MSG_NAN_FG = "the functions returned NaN or inf"
 MSG_NAN_K = "the Newton matrix holds NaN or inf"
 MSG_INERTIA = "no inertia correction gave a descent direction"
 MSG_BLOCK = "a block function failed (code {})"
+# what the line searches of a run did (_Run.ls_counts, both loops; for the tests):
+# second-order corrections tried and taken, tiny steps taken, trial points
+_LS_COUNTS = ("n_soc", "n_soc_taken", "n_tiny", "n_trial")
+MSG_LINESEARCH = ("the line search found no acceptable step (a restoration phase would "
+                  "be needed)")
 
 
 class _Frame:
@@ -873,8 +878,11 @@ class _Run:
 
     def _iterate(self):
         self.start()
-        if self.mode["mehrotra"] and self.observer is None and self.c_loop:
-            return self._iterate_c()
+        if self.observer is None and self.c_loop:
+            if self.mode["mehrotra"]:
+                return self._iterate_c()
+            if K.blas_dot():
+                return self._iterate_c_ls()
         return self._iterate_python()
 
     def _iterate_python(self):
@@ -887,6 +895,7 @@ class _Run:
         acceptable = since_best = 0
         best_E = np.inf
         filt = []
+        self.ls_counts = dict.fromkeys(_LS_COUNTS, 0)
         for it in range(self.max_iter + 1):
             state["it"] = self.it = it
             if not (np.isfinite(self.f) and np.all(np.isfinite(a["g"]))):
@@ -986,6 +995,59 @@ class _Run:
         raise _Failure({K.LOOP_NAN_FG: MSG_NAN_FG, K.LOOP_NAN_K: MSG_NAN_K,
                         K.LOOP_INERTIA: MSG_INERTIA}[out], x, p.it)
 
+    def _iterate_c_ls(self):
+        """The iterations of the line-search mode in one C call (kernel.py,
+        ws_linesearch_loop): _iterate_python's tests, barrier updates, inertia correction,
+        filter line searches with their second-order corrections, steps and evaluations, the
+        same arithmetic in the same order (tests/test_fast_loop.py holds the two to the same
+        bits; the filter's ∇f·dx is numpy's BLAS ddot, kernel.blas_dot). The best acceptable
+        iterate is copied in C and turned into an outcome here, as in _iterate_c."""
+        mode, a, n_x, fr = self.mode, self.a, self.n_x, self.frame
+        nv, n_g, nt = self.nv, self.ev.n_g, len(self.idx)
+        cap = self.max_iter + 2   # the filter gains at most one pair per iteration
+        ls = getattr(fr, "ls", None)
+        if ls is None or len(ls["filt"]) < 2 * cap:
+            ls = fr.ls = {"v_t": np.zeros(nv), "g_t": np.zeros(n_g), "r": np.zeros(n_g),
+                          "q": np.zeros(nt), "sdv": np.zeros(nv), "sdy": np.zeros(n_g),
+                          "sdw": np.zeros(nt), "filt": np.zeros(2 * cap)}
+        best_x, best_y, best_w = np.empty(n_x), np.empty_like(a["y"]), np.empty_like(a["w"])
+        p = K.LSLoop(tol=mode["tol"], acc_tol=mode["acceptable_tol"], tau_min=TAU_MIN,
+                     tau_max=TAU_MAX,
+                     mu=WARM_MU_BARRIER if self.warm else mode.get("mu_init", 0.1),
+                     s_max=S_MAX, delta_w_min=DELTA_W_MIN, delta_w_first=DELTA_W_FIRST,
+                     delta_w_max=DELTA_W_MAX, delta_c=DELTA_C, kappa_eps=KAPPA_EPS,
+                     kappa_mu=KAPPA_MU, theta_mu=THETA_MU, kappa_sigma=KAPPA_SIGMA,
+                     gamma_theta=GAMMA_THETA, gamma_phi=GAMMA_PHI, delta=DELTA,
+                     s_theta=S_THETA, s_phi=S_PHI, eta_phi=ETA_PHI, alpha_min=ALPHA_MIN,
+                     kappa_soc=KAPPA_SOC, max_soc=MAX_SOC, max_iter=self.max_iter,
+                     acceptable_iter=ACCEPTABLE_ITER, best_x=best_x.ctypes.data,
+                     best_y=best_y.ctypes.data, best_w=best_w.ctypes.data,
+                     filt_cap=len(ls["filt"]) // 2, dot=K.blas_dot(), f=self.f,
+                     **{k: ls[k].ctypes.data for k in ("v_t", "g_t", "r", "q", "sdv", "sdy",
+                                                       "sdw", "filt")})
+        self.C["ws_linesearch_loop"](ctypes.byref(self.ws), ctypes.byref(p))
+        self.ls_counts = {k: getattr(p, k) for k in _LS_COUNTS}
+        self.it, self.f, out = p.it, p.f, p.outcome
+        if p.best_it >= 0:
+            self.best = self._outcome(Status.ACCEPTABLE, p.best_it,
+                                      "Solved_To_Acceptable_Level", best_x, p.best_f, best_y,
+                                      best_w)
+        if out == K.LOOP_OPTIMAL:
+            return self._done(Status.OPTIMAL, p.it, "Solve_Succeeded")
+        if out == K.LOOP_ACCEPTABLE:
+            return self._done(Status.ACCEPTABLE, p.it, "Solved_To_Acceptable_Level")
+        if out == K.LOOP_BEST or (out == K.LOOP_MAX_ITER and self.best is not None):
+            return self._best()
+        if out == K.LOOP_MAX_ITER:
+            return self._done(Status.MAX_ITER, self.max_iter, "Maximum_Iterations_Exceeded")
+        assert out != K.LOOP_FILTER_FULL, "the filter outgrew its buffer"
+        x = a["v"][:n_x]
+        if out == K.LOOP_BLOCK:
+            raise _Failure(MSG_BLOCK.format(p.code), x, -1)
+        raise _Failure({K.LOOP_NAN_FG: MSG_NAN_FG, K.LOOP_NAN_K: MSG_NAN_K,
+                        K.LOOP_INERTIA: MSG_INERTIA, K.LOOP_LINESEARCH: MSG_LINESEARCH}[out],
+                       x, p.it)
+
     def _mehrotra(self, state):
         """Predictor-corrector step (Mehrotra 1992) with one factorisation: the formulas of
         _mehrotra_numpy in one C call (kernel.py, ws_mehrotra), to the bit."""
@@ -1055,7 +1117,9 @@ class _Run:
 
         alpha = ap_max
         first = True
+        counts = self.ls_counts
         while alpha >= ALPHA_MIN:
+            counts["n_trial"] += 1
             v_t = a["v"] + alpha * d["v"]
             f_t, g_t = self.fg(v_t)
             th_t, ph_t = self._theta_phi(v_t, g_t, f_t, mu)
@@ -1063,18 +1127,20 @@ class _Run:
                 self._accepted = (mu, th_t, ph_t)
                 return d, alpha, ad
             if first and np.isfinite(th_t) and th_t >= theta:
+                counts["n_soc"] += 1
                 soc = self._second_order_correction(mu, alpha, v_t, g_t, th_t, tau,
                                                     acceptable)
                 if soc is not None:
+                    counts["n_soc_taken"] += 1
                     return soc
             first = False
             # a step too small to matter: take it (Ipopt's tiny-step rule)
             if np.max(np.abs(alpha * d["v"]) / (1 + np.abs(a["v"]))) < 1e-14:
+                counts["n_tiny"] += 1
                 self._accepted = (mu, th_t, ph_t)
                 return d, alpha, ad
             alpha *= 0.5
-        raise _Failure("the line search found no acceptable step (a restoration phase "
-                       "would be needed)", a["v"][:self.n_x], state["it"])
+        raise _Failure(MSG_LINESEARCH, a["v"][:self.n_x], state["it"])
 
     def _second_order_correction(self, mu, alpha, v_t, g_t, th_t, tau, acceptable):
         """Up to MAX_SOC corrections of the full step's constraint residual with the same

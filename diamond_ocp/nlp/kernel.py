@@ -809,6 +809,240 @@ void ws_mehrotra_loop(WS* s, LOOP* p)
     }
     p->outcome = LOOP_MAX_ITER;
 }
+
+/* ---- the line-search mode's iterations (fast._Run._iterate_c_ls) ----------------------- */
+
+/* numpy's float64 vector dot (the BLAS ddot its DOUBLE_dot calls, found by kernel.blas_dot):
+   dphi's grad . dx is numpy's sum in the BLAS's order, which no loop here reproduces */
+typedef double (*ddot_fn)(long long, const double*, long long, const double*, long long);
+
+/* The settings, scratch and outcome of ws_linesearch_loop (the C struct of kernel.LSLoop) */
+typedef struct {
+    /* in: fast.py's constants and the mode's tolerances */
+    double tol, acc_tol, tau_min, tau_max, mu, s_max;
+    double delta_w_min, delta_w_first, delta_w_max, delta_c;
+    double kappa_eps, kappa_mu, theta_mu, kappa_sigma;
+    double gamma_theta, gamma_phi, delta, s_theta, s_phi, eta_phi, alpha_min, kappa_soc;
+    long long max_soc, max_iter, acceptable_iter;
+    double *best_x, *best_y, *best_w;
+    /* scratch: the trial point v_t (nv) and its g_t (n_g), a residual r (n_g), the
+       quotients dgap / gap (nterm), the direction saved over a second-order correction
+       (sdv nv, sdy n_g, sdw nterm), the filter (filt_cap pairs) */
+    double *v_t, *g_t, *r, *q, *sdv, *sdy, *sdw, *filt;
+    long long filt_cap;
+    ddot_fn dot;
+    /* out */
+    double f, best_f;
+    long long it, best_it, outcome, code;
+    /* what the line searches did (for the tests): second-order corrections tried and
+       taken, tiny steps taken, trial points */
+    long long n_soc, n_soc_taken, n_tiny, n_trial;
+} LSLOOP;
+
+enum { LOOP_LINESEARCH = LOOP_BLOCK + 1, LOOP_FILTER_FULL };
+
+/* fast._Run._filter_step's acceptable(): the filter's verdict on a trial point (th_t, ph_t)
+   reached with step alpha, with the filter's pairs in filt (*nf of them; one is added
+   where the step is not an f-type step) */
+static int ls_acceptable(const LSLOOP* p, double alpha, double th_t, double ph_t,
+                         double theta, double phi, double dphi, double theta_max,
+                         double theta_min, long long* nf, int* full)
+{
+    long long j;
+    int switching;
+    if (!(isfinite(ph_t) && isfinite(th_t)) || th_t > theta_max) return 0;
+    for (j = 0; j < *nf; ++j)
+        if (th_t >= p->filt[2 * j] && ph_t >= p->filt[2 * j + 1]) return 0;
+    switching = dphi < 0 && alpha * pow(-dphi, p->s_phi) > p->delta * pow(theta, p->s_theta);
+    if (switching && theta <= theta_min) return ph_t <= phi + p->eta_phi * alpha * dphi;
+    if (th_t <= (1 - p->gamma_theta) * theta || ph_t <= phi - p->gamma_phi * theta) {
+        if (!(switching && ph_t <= phi + p->eta_phi * alpha * dphi)) {
+            if (*nf >= p->filt_cap) { *full = 1; return 0; }
+            p->filt[2 * *nf] = (1 - p->gamma_theta) * theta;
+            p->filt[2 * *nf + 1] = phi - p->gamma_phi * theta;
+            ++*nf;
+        }
+        return 1;
+    }
+    return 0;
+}
+
+/* The interior-point iterations of the line-search mode from the evaluated start, as the
+   Python loop of fast._Run._iterate_python does them without an observer (the reference:
+   the tests hold the two to the same bits): the termination tests and the best acceptable
+   iterate as ws_mehrotra_loop's, the monotone barrier update (errors_again, KAPPA_EPS,
+   KAPPA_MU, THETA_MU; the filter cleared), the inertia-corrected factorisation, the
+   direction and its steps to the boundary, the filter line search with the switching
+   condition, Armijo, second-order corrections of a rejected full step and the tiny-step
+   rule (fast._Run._filter_step, _second_order_correction), the cache of the accepted trial
+   point's (mu, theta, phi), the update with Sigma clipped (kappa_sigma) and the evaluation
+   at the new point. p->outcome says how it ended (LOOP_LINESEARCH: no acceptable step). */
+void ws_linesearch_loop(WS* s, LSLOOP* p)
+{
+    long long it, acceptable = 0, since_best = 0, i, k, j, nf = 0;
+    long long n_z = s->nterm > 1 ? s->nterm : 1, nv = s->nv, n_g = s->n_g, nterm = s->nterm;
+    double best_E = INFINITY, dw_last = 0.0, f = p->f, e[5], tp[2], mu = p->mu;
+    double acc_mu = 0.0, acc_th = 0.0, acc_ph = 0.0, theta_max = 0.0, theta_min = 0.0;
+    int have_acc = 0, have_theta = 0, full = 0;
+    LOOP lp;   /* the inertia correction's settings */
+    lp.delta_w_min = p->delta_w_min; lp.delta_w_first = p->delta_w_first;
+    lp.delta_w_max = p->delta_w_max; lp.delta_c = p->delta_c;
+    p->best_it = -1;
+    p->code = 0;
+    p->n_soc = p->n_soc_taken = p->n_tiny = p->n_trial = 0;
+    for (it = 0; it <= p->max_iter; ++it) {
+        double s_d, s_c, E0, tau, ap_max, ap = 0.0, ad, theta, phi, dphi, alpha;
+        int fail, first, accepted;
+        p->it = it;
+        p->f = f;
+        {
+            int finite = isfinite(f);
+            for (i = 0; i < n_g && finite; ++i) finite = isfinite(s->g[i]);
+            if (!finite) { p->outcome = LOOP_NAN_FG; return; }
+        }
+        ws_errors(s, 0.0, e);
+        s_d = py_max(p->s_max, (e[3] + e[4]) / (double)(n_g + n_z)) / p->s_max;
+        s_c = py_max(p->s_max, e[4] / (double)n_z) / p->s_max;
+        E0 = py_max(py_max(e[0] / s_d, e[1]), e[2] / s_c);
+        if (E0 <= p->tol) { p->outcome = LOOP_OPTIMAL; return; }
+        acceptable = E0 <= p->acc_tol ? acceptable + 1 : 0;
+        if (acceptable >= p->acceptable_iter) { p->outcome = LOOP_ACCEPTABLE; return; }
+        if (E0 <= p->acc_tol && E0 < best_E) {
+            best_E = E0;
+            since_best = 0;
+            p->best_it = it;
+            p->best_f = f;
+            memcpy(p->best_x, s->v, s->n_x * sizeof(double));
+            memcpy(p->best_y, s->y, n_g * sizeof(double));
+            memcpy(p->best_w, s->w, nterm * sizeof(double));
+        } else ++since_best;
+        if (p->best_it >= 0 && since_best >= p->acceptable_iter) {
+            p->outcome = LOOP_BEST;
+            return;
+        }
+        if (it == p->max_iter) break;
+        /* the barrier parameter: decreased while the barrier problem is solved to
+           kappa_eps mu (errors_again: only the complementarity depends on mu, its maximum
+           as np.max takes it, a NaN kept) */
+        for (;;) {
+            double comp = 0.0, E, m1, m2;
+            for (k = 0; k < nterm; ++k) {
+                double cc = fabs(s->w[k] * s->gap[k] - mu);
+                if (cc != cc) { comp = cc; break; }
+                if (cc > comp) comp = cc;
+            }
+            E = py_max(py_max(e[0] / s_d, e[1]), comp / s_c);
+            if (!(E <= p->kappa_eps * mu && mu > p->tol / 10)) break;
+            m1 = p->kappa_mu * mu;
+            m2 = pow(mu, p->theta_mu);
+            mu = py_max(p->tol / 10, m2 < m1 ? m2 : m1);   /* max(tol/10, min(., .)) */
+            nf = 0;
+        }
+        /* _filter_step */
+        fail = factor_with_inertia(s, &lp, &dw_last);
+        if (fail) { p->outcome = fail; return; }
+        for (k = 0; k < nterm; ++k) s->mu[k] = mu;
+        direction(s, 0, 0);
+        tau = 1.0 - mu;
+        if (!(tau > p->tau_min)) tau = p->tau_min;   /* max(TAU_MIN, 1 - mu) */
+        if (p->tau_max < tau) tau = p->tau_max;      /* min(., TAU_MAX) */
+        ws_alphas(s, tau, &ap_max, &ad);
+        if (have_acc && acc_mu == mu) { theta = acc_th; phi = acc_ph; }
+        else {
+            ws_theta_phi(s, s->v, s->g, f, mu, tp);
+            theta = tp[0]; phi = tp[1];
+        }
+        have_acc = 0;
+        for (k = 0; k < nterm; ++k) p->q[k] = s->dgap[k] / s->gap[k];
+        dphi = (0.0 + p->dot(s->n_x, s->grad, 1, s->dv, 1)) - mu * pairwise_sum(p->q, nterm);
+        if (!have_theta) {
+            theta_max = 1e4 * py_max(1.0, theta);
+            theta_min = 1e-4 * py_max(1.0, theta);
+            have_theta = 1;
+        }
+        alpha = ap_max;
+        first = 1;
+        accepted = 0;
+        while (alpha >= p->alpha_min) {
+            double f_t, th_t, ph_t, tiny = 0.0;
+            ++p->n_trial;
+            for (i = 0; i < nv; ++i) p->v_t[i] = s->v[i] + alpha * s->dv[i];
+            if (ws_evaluate(s, p->v_t, p->g_t, &f_t, 0, 0)) f_t = NAN;
+            ws_theta_phi(s, p->v_t, p->g_t, f_t, mu, tp);
+            th_t = tp[0]; ph_t = tp[1];
+            if (ls_acceptable(p, alpha, th_t, ph_t, theta, phi, dphi, theta_max, theta_min,
+                              &nf, &full)) {
+                have_acc = 1; acc_mu = mu; acc_th = th_t; acc_ph = ph_t;
+                ap = alpha;
+                accepted = 1;
+                break;
+            }
+            if (full) { p->outcome = LOOP_FILTER_FULL; return; }
+            if (first && isfinite(th_t) && th_t >= theta) {
+                /* _second_order_correction: the direction saved, the corrections with the
+                   same matrix (v_t, g_t reused for the corrected points) */
+                double th_old = th_t, a_soc, ad_soc, f_s, th_s, ph_s;
+                double* restrict c = s->c;
+                ++p->n_soc;
+                memcpy(p->sdv, s->dv, nv * sizeof(double));
+                memcpy(p->sdy, s->dy, n_g * sizeof(double));
+                memcpy(p->sdw, s->dw, nterm * sizeof(double));
+                ws_residual(s, s->v, s->g, p->r);
+                ws_residual(s, p->v_t, p->g_t, c);
+                for (i = 0; i < n_g; ++i) c[i] = alpha * p->r[i] + c[i];
+                for (j = 0; j < p->max_soc; ++j) {
+                    for (k = 0; k < nterm; ++k) s->mu[k] = mu;
+                    direction(s, 1, 0);
+                    ws_alphas(s, tau, &a_soc, &ad_soc);
+                    for (i = 0; i < nv; ++i) p->v_t[i] = s->v[i] + a_soc * s->dv[i];
+                    if (ws_evaluate(s, p->v_t, p->g_t, &f_s, 0, 0)) f_s = NAN;
+                    ws_theta_phi(s, p->v_t, p->g_t, f_s, mu, tp);
+                    th_s = tp[0]; ph_s = tp[1];
+                    if (ls_acceptable(p, alpha, th_s, ph_s, theta, phi, dphi, theta_max,
+                                      theta_min, &nf, &full)) {
+                        have_acc = 1; acc_mu = mu; acc_th = th_s; acc_ph = ph_s;
+                        ap = a_soc;
+                        ad = ad_soc;
+                        accepted = 2;
+                        break;
+                    }
+                    if (full) { p->outcome = LOOP_FILTER_FULL; return; }
+                    if (!isfinite(th_s) || th_s > p->kappa_soc * th_old) break;
+                    th_old = th_s;
+                    ws_residual(s, p->v_t, p->g_t, p->r);
+                    for (i = 0; i < n_g; ++i) c[i] = a_soc * c[i] + p->r[i];
+                }
+                if (accepted) { ++p->n_soc_taken; break; }
+                /* the step goes on with the direction d (fast._Run.step copies it back) */
+                memcpy(s->dv, p->sdv, nv * sizeof(double));
+                memcpy(s->dy, p->sdy, n_g * sizeof(double));
+                memcpy(s->dw, p->sdw, nterm * sizeof(double));
+            }
+            first = 0;
+            /* a step too small to matter: taken (Ipopt's tiny-step rule; the maximum as
+               np.max takes it, a NaN kept) */
+            for (i = 0; i < nv; ++i) {
+                double t = fabs(alpha * s->dv[i]) / (1 + fabs(s->v[i]));
+                if (t != t) { tiny = t; break; }
+                if (t > tiny) tiny = t;
+            }
+            if (tiny < 1e-14) {
+                have_acc = 1; acc_mu = mu; acc_th = th_t; acc_ph = ph_t;
+                ap = alpha;
+                accepted = 3;
+                ++p->n_tiny;
+                break;
+            }
+            alpha *= 0.5;
+        }
+        if (!accepted) { p->outcome = LOOP_LINESEARCH; return; }
+        /* the step: y moves with the primal step (Ipopt's alpha_for_y = primal) */
+        if (ws_update(s, ap, ap, ad, mu, p->kappa_sigma)) have_acc = 0;
+        fail = ws_evaluate(s, s->v, s->g, &f, 1, 1);
+        if (fail) { p->code = fail; p->outcome = LOOP_BLOCK; return; }
+    }
+    p->outcome = LOOP_MAX_ITER;
+}
 """
 
 _PTR_FIELDS = ("idx", "sgn", "pos_x", "pos_e", "free_idx", "diag_free", "diag_fixed",
@@ -865,9 +1099,26 @@ class Loop(ctypes.Structure):
                 + [(k, _L) for k in ("it", "best_it", "outcome", "code")])
 
 
-# ws_mehrotra_loop's outcomes (LOOP.outcome), in the order of the C enum
+class LSLoop(ctypes.Structure):
+    """ws_linesearch_loop's settings, scratch and outcome (the C struct LSLOOP)."""
+    _fields_ = ([(k, ctypes.c_double) for k in (
+        "tol", "acc_tol", "tau_min", "tau_max", "mu", "s_max", "delta_w_min", "delta_w_first",
+        "delta_w_max", "delta_c", "kappa_eps", "kappa_mu", "theta_mu", "kappa_sigma",
+        "gamma_theta", "gamma_phi", "delta", "s_theta", "s_phi", "eta_phi", "alpha_min",
+        "kappa_soc")]
+                + [(k, _L) for k in ("max_soc", "max_iter", "acceptable_iter")]
+                + [(k, _P) for k in ("best_x", "best_y", "best_w", "v_t", "g_t", "r", "q",
+                                     "sdv", "sdy", "sdw", "filt")]
+                + [("filt_cap", _L), ("dot", _P)]
+                + [(k, ctypes.c_double) for k in ("f", "best_f")]
+                + [(k, _L) for k in ("it", "best_it", "outcome", "code", "n_soc",
+                                     "n_soc_taken", "n_tiny", "n_trial")])
+
+
+# the outcomes of ws_mehrotra_loop and ws_linesearch_loop (LOOP.outcome, LSLOOP.outcome), in
+# the order of the C enums
 (LOOP_OPTIMAL, LOOP_ACCEPTABLE, LOOP_BEST, LOOP_MAX_ITER, LOOP_NAN_FG, LOOP_NAN_K,
- LOOP_INERTIA, LOOP_BLOCK) = range(8)
+ LOOP_INERTIA, LOOP_BLOCK, LOOP_LINESEARCH, LOOP_FILTER_FULL) = range(10)
 
 
 @lru_cache(maxsize=1)
@@ -907,12 +1158,54 @@ def library():
              None),
             ("ws_mean", [_P, _L], ctypes.c_double),
             ("ws_mehrotra_loop", [ctypes.POINTER(Workspace), ctypes.POINTER(Loop)], None),
+            ("ws_linesearch_loop", [ctypes.POINTER(Workspace), ctypes.POINTER(LSLoop)],
+             None),
             ("ws_theta_phi", [ctypes.POINTER(Workspace), _P, _P, ctypes.c_double,
                               ctypes.c_double, _P], None)):
         f = lib.symbol(name)
         f.argtypes, f.restype = args, res
         out[name] = f
     return out
+
+
+# the ddot of numpy's BLAS, ILP64 first (the argument types below are long long: an LP64
+# ddot takes the low halves, which the check in blas_dot covers)
+_DDOT_NAMES = ("scipy_cblas_ddot64_", "cblas_ddot64_", "scipy_cblas_ddot", "cblas_ddot")
+
+
+@lru_cache(maxsize=1)
+def blas_dot() -> int:
+    """The address of the BLAS ddot that numpy's float64 vector @ vector calls (its DOUBLE_dot
+    returns 0.0 + ddot), found among the symbols numpy's multiarray module can see, and only
+    if it gives numpy's bits on a set of vectors (lengths 0 to 20011, summed in BLAS's order
+    with several accumulators, and threaded above ~10000 terms); 0 where none does (the
+    line-search mode then iterates in Python). ws_linesearch_loop calls it for the filter's
+    ∇f·dx, where no loop of its own gives numpy's bits."""
+    try:
+        try:
+            from numpy._core import _multiarray_umath as mod
+        except ImportError:   # numpy 1.x
+            from numpy.core import _multiarray_umath as mod
+        lib = ctypes.CDLL(mod.__file__)
+    except (OSError, ImportError, AttributeError):
+        return 0
+    rng = np.random.default_rng(12345)
+    cases = []
+    for n in (0, 1, 2, 3, 7, 8, 15, 16, 17, 31, 33, 64, 127, 1000, 2003, 4097, 12345, 20011):
+        a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
+        b = rng.standard_normal(n)
+        cases.append((a, b, np.float64(a @ b).tobytes()))
+    for name in _DDOT_NAMES:
+        try:
+            f = getattr(lib, name)
+        except AttributeError:
+            continue
+        f.restype = ctypes.c_double
+        f.argtypes = [_L, _P, _L, _P, _L]
+        if all(np.float64(0.0 + f(len(a), a.ctypes.data, 1, b.ctypes.data, 1)).tobytes() == want
+               for a, b, want in cases):
+            return ctypes.cast(f, ctypes.c_void_p).value or 0
+    return 0
 
 
 def address(a: np.ndarray) -> int:
