@@ -104,10 +104,13 @@ def test_jerk_nlp_reaches_ipopts_optimum(battery, name):
     assert np.max(np.abs(sf.x[c] - si.x[c])) < SD_TOL * np.max(si.x[c]), name
 
 
-def test_newton_steps_solve_ipopts_linearised_kkt(battery):
+def test_newton_steps_solve_ipopts_linearised_kkt(battery, monkeypatch):
     """The C kernel's Newton step at the start of a jerk solve satisfies the primal-dual
     equations built from Ipopt's own Jacobian and Hessian of the same NLP (an independent
-    assembly): to rounding where no regularisation is active."""
+    assembly): to rounding where no regularisation is active. (The steps are watched in the
+    Python loop, which calls _Run.direction; the C loop takes the same steps,
+    test_fast_loop.py.)"""
+    monkeypatch.setattr(F._Run, "c_loop", False)
     nlp, data = _captured_jerk_nlp(battery)
     problem, der = nlp.ipopt_problem
     fg = ca.Function("fg", [problem["x"], problem["p"]],
