@@ -1181,13 +1181,13 @@ def blas_dot() -> int:
     with several accumulators, and threaded above ~10000 terms); 0 where none does (the
     line-search mode then iterates in Python). ws_linesearch_loop calls it for the filter's
     ∇f·dx, where no loop of its own gives numpy's bits."""
+    core = getattr(np, "_core", None) or getattr(np, "core", None)   # numpy 2.x, 1.x
+    path = getattr(getattr(core, "_multiarray_umath", None), "__file__", None)
+    if not path:
+        return 0
     try:
-        try:
-            from numpy._core import _multiarray_umath as mod
-        except ImportError:   # numpy 1.x
-            from numpy.core import _multiarray_umath as mod
-        lib = ctypes.CDLL(mod.__file__)
-    except (OSError, ImportError, AttributeError):
+        lib = ctypes.CDLL(path)
+    except OSError:
         return 0
     rng = np.random.default_rng(12345)
     cases = []
