@@ -16,7 +16,8 @@ Two modes, as Ipopt's option sets (ipopt.OPTION_SETS) ask:
 - non-convex problems ("jerk", "jerk_fallback"): the monotone barrier strategy with a filter
   line search (Wächter & Biegler 2006, §2.3–2.4) and inertia correction (§3.1): the
   Hessian is regularised by δ_w until the matrix has exactly as many negative pivots as
-  equality constraints.
+  equality constraints. Without an observer its loop is one C call too (_Run._iterate_c_ls;
+  the filter's ∇f·dx through numpy's BLAS ddot, kernel.blas_dot, and in Python without it).
 There is no restoration phase: where the line search fails (or a NaN appears) in the
 line-search mode, the solve is restarted once from the same start pushed less far inside
 its bounds (RESTART_PUSH); where that fails too, or the iteration limit is reached, the
@@ -624,7 +625,7 @@ class _Run:
     sgn (v[idx] − bnd) > 0 and its multiplier w[k] ≥ 0. The state lives in arrays that a C
     workspace (kernel.py) points to; they are updated in place."""
 
-    # the Mehrotra mode's iterations in C (_iterate_c) where no observer watches them;
+    # the iterations in C (_iterate_c, _iterate_c_ls) where no observer watches them;
     # False: in Python (_iterate_python, the reference the tests compare with)
     c_loop = True
 
@@ -886,8 +887,8 @@ class _Run:
         return self._iterate_python()
 
     def _iterate_python(self):
-        """The iterations from the evaluated start (the reference of _iterate_c, and the
-        loop of the line-search mode and of every solve with an observer)."""
+        """The iterations from the evaluated start (the reference of _iterate_c and
+        _iterate_c_ls, and the loop of every solve with an observer)."""
         a, mode = self.a, self.mode
         tol, acc_tol = mode["tol"], mode["acceptable_tol"]
         state = {"dw_last": 0.0, "it": 0}
