@@ -307,3 +307,15 @@ def test_a_reused_frame_gives_the_same_bits_as_a_fresh_one(battery):
         assert again.traversal_time == fresh.traversal_time, method
         assert again.iterations == fresh.iterations, method
         np.testing.assert_array_equal(again.profile.a, fresh.profile.a)
+
+
+def test_run_frames_are_kept_for_the_last_layouts_only(battery):
+    """The refinement meets a new grid size at about every task: only the FRAME_LAYOUTS
+    layouts used last keep their run frames (memory bounded over a long run of tasks)."""
+    planner = Planner(convex(fixed(battery)), cache=0)
+    for N in range(100, 100 + 2 * F.FRAME_LAYOUTS):
+        planner.plan(N=N)
+    solver = planner.solvers.fast
+    held = [k for k in solver._kkts.values() if k.frames]
+    assert len(held) == F.FRAME_LAYOUTS
+    assert len(solver._kkts) >= 2 * F.FRAME_LAYOUTS

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import ctypes
 import time
+from collections import OrderedDict
 
 import numpy as np
 
@@ -91,6 +92,7 @@ MODES = {
     "jerk_fallback": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7,
                       "mu_init": 1e-1},
 }
+FRAME_LAYOUTS = 8         # Newton-matrix layouts whose run frames are kept (FastSolver)
 ACCEPTABLE_ITER = 15     # iterations at the acceptable level before stopping there, or
                          # without improving on the best iterate at that level (a solve
                          # that reached ~1e-10 and then only rounds: that iterate is kept)
@@ -385,6 +387,7 @@ class FastSolver:
         self._libs: dict = {}
         self._blocks: dict = {}
         self._kkts: dict = {}
+        self._framed: OrderedDict = OrderedDict()   # the layouts holding idle frames, LRU
         self.band = K.band()
 
     @property
@@ -476,9 +479,17 @@ class FastSolver:
             return fr
         return _Frame(kkt, ev, idx, sgn, fixed)
 
-    @staticmethod
-    def give_back(fr: _Frame) -> None:
-        fr.kkt.frames.setdefault(fr.key, []).append(fr)
+    def give_back(self, fr: _Frame) -> None:
+        """Keep fr for the next run on its layout; only the FRAME_LAYOUTS layouts used last
+        keep theirs (a frame of the jerk NLP at N ~ 700 holds ~4 MB, and the refinement
+        meets a new grid size at about every task)."""
+        kkt = fr.kkt
+        kkt.frames.setdefault(fr.key, []).append(fr)
+        self._framed[id(kkt)] = kkt
+        self._framed.move_to_end(id(kkt))
+        while len(self._framed) > FRAME_LAYOUTS:
+            _, old = self._framed.popitem(last=False)
+            old.frames.clear()
 
     def _run(self, kkt, blocks, data, mode, max_iter, observer, push=None,
              warm: bool = False):
