@@ -485,10 +485,13 @@ class FastSolver:
         meets a new grid size at about every task)."""
         kkt = fr.kkt
         kkt.frames.setdefault(fr.key, []).append(fr)
-        self._framed[id(kkt)] = kkt
-        self._framed.move_to_end(id(kkt))
+        self._framed.pop(id(kkt), None)   # (re)inserted last; each step one dict operation,
+        self._framed[id(kkt)] = kkt       # so runs in other threads cannot break it
         while len(self._framed) > FRAME_LAYOUTS:
-            _, old = self._framed.popitem(last=False)
+            try:
+                _, old = self._framed.popitem(last=False)
+            except KeyError:
+                break
             old.frames.clear()
 
     def _run(self, kkt, blocks, data, mode, max_iter, observer, push=None,
