@@ -991,6 +991,12 @@ class _Run:
                    acceptable_iter=ACCEPTABLE_ITER, best_x=best_x.ctypes.data,
                    best_y=best_y.ctypes.data, best_w=best_w.ctypes.data, f=self.f)
         self.C["ws_mehrotra_loop"](ctypes.byref(self.ws), ctypes.byref(p))
+        return self._loop_end(p, best_x, best_y, best_w)
+
+    def _loop_end(self, p, best_x, best_y, best_w):
+        """The outcome of a C loop (p: its kernel.Loop or kernel.LSLoop after the call), as
+        _iterate_python ends: the best acceptable iterate kept, then the outcome or the
+        failure."""
         self.it, self.f, out = p.it, p.f, p.outcome
         if p.best_it >= 0:
             self.best = self._outcome(Status.ACCEPTABLE, p.best_it,
@@ -1004,11 +1010,13 @@ class _Run:
             return self._best()
         if out == K.LOOP_MAX_ITER:
             return self._done(Status.MAX_ITER, self.max_iter, "Maximum_Iterations_Exceeded")
-        x = a["v"][:n_x]
+        assert out != K.LOOP_FILTER_FULL, "the filter outgrew its buffer"
+        x = self.a["v"][:self.n_x]
         if out == K.LOOP_BLOCK:
             raise _Failure(MSG_BLOCK.format(p.code), x, -1)
         raise _Failure({K.LOOP_NAN_FG: MSG_NAN_FG, K.LOOP_NAN_K: MSG_NAN_K,
-                        K.LOOP_INERTIA: MSG_INERTIA}[out], x, p.it)
+                        K.LOOP_INERTIA: MSG_INERTIA, K.LOOP_LINESEARCH: MSG_LINESEARCH}[out],
+                       x, p.it)
 
     def _iterate_c_ls(self):
         """The iterations of the line-search mode in one C call (kernel.py,
@@ -1042,26 +1050,7 @@ class _Run:
                                                        "sdw", "filt")})
         self.C["ws_linesearch_loop"](ctypes.byref(self.ws), ctypes.byref(p))
         self.ls_counts = {k: getattr(p, k) for k in _LS_COUNTS}
-        self.it, self.f, out = p.it, p.f, p.outcome
-        if p.best_it >= 0:
-            self.best = self._outcome(Status.ACCEPTABLE, p.best_it,
-                                      "Solved_To_Acceptable_Level", best_x, p.best_f, best_y,
-                                      best_w)
-        if out == K.LOOP_OPTIMAL:
-            return self._done(Status.OPTIMAL, p.it, "Solve_Succeeded")
-        if out == K.LOOP_ACCEPTABLE:
-            return self._done(Status.ACCEPTABLE, p.it, "Solved_To_Acceptable_Level")
-        if out == K.LOOP_BEST or (out == K.LOOP_MAX_ITER and self.best is not None):
-            return self._best()
-        if out == K.LOOP_MAX_ITER:
-            return self._done(Status.MAX_ITER, self.max_iter, "Maximum_Iterations_Exceeded")
-        assert out != K.LOOP_FILTER_FULL, "the filter outgrew its buffer"
-        x = a["v"][:n_x]
-        if out == K.LOOP_BLOCK:
-            raise _Failure(MSG_BLOCK.format(p.code), x, -1)
-        raise _Failure({K.LOOP_NAN_FG: MSG_NAN_FG, K.LOOP_NAN_K: MSG_NAN_K,
-                        K.LOOP_INERTIA: MSG_INERTIA, K.LOOP_LINESEARCH: MSG_LINESEARCH}[out],
-                       x, p.it)
+        return self._loop_end(p, best_x, best_y, best_w)
 
     def _mehrotra(self, state):
         """Predictor-corrector step (Mehrotra 1992) with one factorisation: the formulas of

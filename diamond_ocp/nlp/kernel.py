@@ -755,6 +755,44 @@ static int factor_with_inertia(WS* s, const LOOP* p, double* dw_last)
 /* Python's max(a, b): b only if it is larger (a NaN first argument stays) */
 static double py_max(double a, double b) { return b > a ? b : a; }
 
+/* The state of the termination tests across the iterations of a loop */
+typedef struct { long long acceptable, since_best; double best_E; } STOPS;
+
+/* The termination tests of both loops at iteration it (fast._Run._iterate_python): NaN or
+   inf in f or g, Ipopt's error E0 (fast._Run._error_of, with ws_errors' e and the scalings
+   s_d, s_c returned for the caller) against tol, the acceptable-level counter, the best
+   acceptable iterate (copied into best_*) and the stall after it. Returns the outcome, or
+   -1 to go on. */
+static int stop_test(WS* s, double f, double tol, double acc_tol, double s_max,
+                     long long acceptable_iter, long long it, STOPS* st, double* e,
+                     double* s_d, double* s_c, long long* best_it, double* best_f,
+                     double* best_x, double* best_y, double* best_w)
+{
+    long long i, n_z = s->nterm > 1 ? s->nterm : 1;
+    double E0;
+    int finite = isfinite(f);
+    for (i = 0; i < s->n_g && finite; ++i) finite = isfinite(s->g[i]);
+    if (!finite) return LOOP_NAN_FG;
+    ws_errors(s, 0.0, e);
+    *s_d = py_max(s_max, (e[3] + e[4]) / (double)(s->n_g + n_z)) / s_max;
+    *s_c = py_max(s_max, e[4] / (double)n_z) / s_max;
+    E0 = py_max(py_max(e[0] / *s_d, e[1]), e[2] / *s_c);
+    if (E0 <= tol) return LOOP_OPTIMAL;
+    st->acceptable = E0 <= acc_tol ? st->acceptable + 1 : 0;
+    if (st->acceptable >= acceptable_iter) return LOOP_ACCEPTABLE;
+    if (E0 <= acc_tol && E0 < st->best_E) {
+        st->best_E = E0;
+        st->since_best = 0;
+        *best_it = it;
+        *best_f = f;
+        memcpy(best_x, s->v, s->n_x * sizeof(double));
+        memcpy(best_y, s->y, s->n_g * sizeof(double));
+        memcpy(best_w, s->w, s->nterm * sizeof(double));
+    } else ++st->since_best;
+    if (*best_it >= 0 && st->since_best >= acceptable_iter) return LOOP_BEST;
+    return -1;
+}
+
 /* The interior-point iterations of the Mehrotra mode from the evaluated start, as the
    Python loop of fast._Run._iterate does them without an observer (it is the reference,
    and the tests hold the two to the same bits): the termination tests on Ipopt's error
@@ -763,41 +801,20 @@ static double py_max(double a, double b) { return b > a ? b : a; }
    step, the update and the evaluation at the new point. p->outcome says how it ended. */
 void ws_mehrotra_loop(WS* s, LOOP* p)
 {
-    long long it, acceptable = 0, since_best = 0, i;
-    long long n_z = s->nterm > 1 ? s->nterm : 1;
-    double best_E = INFINITY, dw_last = 0.0, f = p->f, e[5], ap, ad;
+    long long it;
+    STOPS st = {0, 0, INFINITY};
+    double dw_last = 0.0, f = p->f, e[5], ap, ad;
     p->best_it = -1;
     p->code = 0;
     for (it = 0; it <= p->max_iter; ++it) {
-        double s_d, s_c, E0;
+        double s_d, s_c;
         int fail;
         p->it = it;
         p->f = f;
-        {
-            int finite = isfinite(f);
-            for (i = 0; i < s->n_g && finite; ++i) finite = isfinite(s->g[i]);
-            if (!finite) { p->outcome = LOOP_NAN_FG; return; }
-        }
-        ws_errors(s, 0.0, e);
-        s_d = py_max(p->s_max, (e[3] + e[4]) / (double)(s->n_g + n_z)) / p->s_max;
-        s_c = py_max(p->s_max, e[4] / (double)n_z) / p->s_max;
-        E0 = py_max(py_max(e[0] / s_d, e[1]), e[2] / s_c);
-        if (E0 <= p->tol) { p->outcome = LOOP_OPTIMAL; return; }
-        acceptable = E0 <= p->acc_tol ? acceptable + 1 : 0;
-        if (acceptable >= p->acceptable_iter) { p->outcome = LOOP_ACCEPTABLE; return; }
-        if (E0 <= p->acc_tol && E0 < best_E) {
-            best_E = E0;
-            since_best = 0;
-            p->best_it = it;
-            p->best_f = f;
-            memcpy(p->best_x, s->v, s->n_x * sizeof(double));
-            memcpy(p->best_y, s->y, s->n_g * sizeof(double));
-            memcpy(p->best_w, s->w, s->nterm * sizeof(double));
-        } else ++since_best;
-        if (p->best_it >= 0 && since_best >= p->acceptable_iter) {
-            p->outcome = LOOP_BEST;
-            return;
-        }
+        fail = stop_test(s, f, p->tol, p->acc_tol, p->s_max, p->acceptable_iter, it, &st, e,
+                         &s_d, &s_c, &p->best_it, &p->best_f, p->best_x, p->best_y,
+                         p->best_w);
+        if (fail >= 0) { p->outcome = fail; return; }
         if (it == p->max_iter) break;
         fail = factor_with_inertia(s, p, &dw_last);
         if (fail) { p->outcome = fail; return; }
@@ -879,9 +896,10 @@ static int ls_acceptable(const LSLOOP* p, double alpha, double th_t, double ph_t
    at the new point. p->outcome says how it ended (LOOP_LINESEARCH: no acceptable step). */
 void ws_linesearch_loop(WS* s, LSLOOP* p)
 {
-    long long it, acceptable = 0, since_best = 0, i, k, j, nf = 0;
-    long long n_z = s->nterm > 1 ? s->nterm : 1, nv = s->nv, n_g = s->n_g, nterm = s->nterm;
-    double best_E = INFINITY, dw_last = 0.0, f = p->f, e[5], tp[2], mu = p->mu;
+    long long it, i, k, j, nf = 0;
+    long long nv = s->nv, n_g = s->n_g, nterm = s->nterm;
+    STOPS st = {0, 0, INFINITY};
+    double dw_last = 0.0, f = p->f, e[5], tp[2], mu = p->mu;
     double acc_mu = 0.0, acc_th = 0.0, acc_ph = 0.0, theta_max = 0.0, theta_min = 0.0;
     int have_acc = 0, have_theta = 0, full = 0;
     LOOP lp;   /* the inertia correction's settings */
@@ -891,35 +909,14 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
     p->code = 0;
     p->n_soc = p->n_soc_taken = p->n_tiny = p->n_trial = 0;
     for (it = 0; it <= p->max_iter; ++it) {
-        double s_d, s_c, E0, tau, ap_max, ap = 0.0, ad, theta, phi, dphi, alpha;
+        double s_d, s_c, tau, ap_max, ap = 0.0, ad, theta, phi, dphi, alpha;
         int fail, first, accepted;
         p->it = it;
         p->f = f;
-        {
-            int finite = isfinite(f);
-            for (i = 0; i < n_g && finite; ++i) finite = isfinite(s->g[i]);
-            if (!finite) { p->outcome = LOOP_NAN_FG; return; }
-        }
-        ws_errors(s, 0.0, e);
-        s_d = py_max(p->s_max, (e[3] + e[4]) / (double)(n_g + n_z)) / p->s_max;
-        s_c = py_max(p->s_max, e[4] / (double)n_z) / p->s_max;
-        E0 = py_max(py_max(e[0] / s_d, e[1]), e[2] / s_c);
-        if (E0 <= p->tol) { p->outcome = LOOP_OPTIMAL; return; }
-        acceptable = E0 <= p->acc_tol ? acceptable + 1 : 0;
-        if (acceptable >= p->acceptable_iter) { p->outcome = LOOP_ACCEPTABLE; return; }
-        if (E0 <= p->acc_tol && E0 < best_E) {
-            best_E = E0;
-            since_best = 0;
-            p->best_it = it;
-            p->best_f = f;
-            memcpy(p->best_x, s->v, s->n_x * sizeof(double));
-            memcpy(p->best_y, s->y, n_g * sizeof(double));
-            memcpy(p->best_w, s->w, nterm * sizeof(double));
-        } else ++since_best;
-        if (p->best_it >= 0 && since_best >= p->acceptable_iter) {
-            p->outcome = LOOP_BEST;
-            return;
-        }
+        fail = stop_test(s, f, p->tol, p->acc_tol, p->s_max, p->acceptable_iter, it, &st, e,
+                         &s_d, &s_c, &p->best_it, &p->best_f, p->best_x, p->best_y,
+                         p->best_w);
+        if (fail >= 0) { p->outcome = fail; return; }
         if (it == p->max_iter) break;
         /* the barrier parameter: decreased while the barrier problem is solved to
            kappa_eps mu (errors_again: only the complementarity depends on mu, its maximum
