@@ -73,7 +73,8 @@ class Planner:
 
     def solve(self, problem: Problem, method: str | None = None,
               N: int | None = None) -> Result:
-        """Plan ``problem`` (see solve())."""
+        """Plan ``problem`` (see solve()), or answer from the cache where this task (the
+        problem, method and N) was planned before (module docstring)."""
         key = "--method" if method else "solver.method"
         method = check_method(method or problem.solver.method, key)
         N = check_N(N if N is not None else problem.solver.N, "--N" if N is not None else
