@@ -319,3 +319,32 @@ def test_run_frames_are_kept_for_the_last_layouts_only(battery):
     held = [k for k in solver._kkts.values() if k.frames]
     assert len(held) == F.FRAME_LAYOUTS
     assert len(solver._kkts) >= 2 * F.FRAME_LAYOUTS
+
+
+def test_the_c_least_squares_multipliers_are_numpys(battery, monkeypatch):
+    """ws_ls_multipliers (one C call) gives _least_squares_numpy's multipliers to the bit:
+    the same cold-start iterations and optimum on the convex and jerk tasks."""
+    seen = {"c": [], "numpy": []}
+    real = F._Run.least_squares_multipliers
+
+    def spy(kind, fn):
+        def call(self):
+            y = fn(self)
+            seen[kind].append(None if y is None else y.copy())
+            return y
+        return call
+
+    for name in ("battery", "heavy_payload_weak_motor", "arm_through_pi"):
+        for method in ("convex", "jerk"):
+            p = fixed(variants(battery)[name])
+            monkeypatch.setattr(F._Run, "least_squares_multipliers", spy("c", real))
+            c = Planner(p, cache=0).solve(p, method)
+            monkeypatch.setattr(F._Run, "least_squares_multipliers",
+                                spy("numpy", F._Run._least_squares_numpy))
+            ref = Planner(p, cache=0).solve(p, method)
+            assert c.traversal_time == ref.traversal_time and c.iterations == ref.iterations
+    assert len(seen["c"]) == len(seen["numpy"]) >= 6
+    for yc, yn in zip(seen["c"], seen["numpy"]):
+        assert (yc is None) == (yn is None)
+        if yc is not None:
+            np.testing.assert_array_equal(yc, yn)

@@ -827,7 +827,7 @@ class _Run:
         y = self.least_squares_multipliers()
         if y is not None and np.max(np.abs(y), initial=0.0) <= MULTIPLIER_INIT_MAX:
             a["y"][:] = y
-            self.evaluate()
+        self.evaluate()   # the Hessian at y (and ws_ls_multipliers zeroed the one in buf)
 
     def start_warm(self):
         """The warm start: x = data.x0 (pushed WARM_PUSH inside its bounds in __init__),
@@ -847,7 +847,16 @@ class _Run:
 
     def least_squares_multipliers(self):
         """y minimising the dual infeasibility at the start (Ipopt's constraint multiplier
-        initialisation): the Newton system with W = 0, Σ = I and no constraint residuals."""
+        initialisation), or None: _least_squares_numpy's formulas in one C call
+        (kernel.py, ws_ls_multipliers; ~0.45 -> ~0.05 ms at N = 200), to the bit. It sets the
+        block Hessian values to 0: evaluate() after it."""
+        y = np.empty(self.ev.n_g)
+        flag = self.C["ws_ls_multipliers"](ctypes.byref(self.ws), y.ctypes.data)
+        return None if flag else y
+
+    def _least_squares_numpy(self):
+        """least_squares_multipliers in numpy: the Newton system with W = 0, Σ = I and no
+        constraint residuals (the reference of the tests)."""
         a, kkt, ev, n_x = self.a, self.kkt, self.ev, self.n_x
         D = np.where(kkt.ineq, 1.0, 0.0)
         items = ev.blocks.items

@@ -113,6 +113,24 @@ typedef struct {
         } \
     }
 
+/* out = J^T v (n_x) and out = J u (n_g) through the gather plans xg and rg: each
+   target's terms in the order of the scatter-add they replace (fast._KKT.plans), from 0 */
+static inline __attribute__((always_inline)) void gather_dot(
+    const long long* grp, long long ngrp, const long long* restrict tgt,
+    const long long* restrict src, const long long* restrict idx,
+    const double* restrict buf, const double* restrict v, double* restrict out)
+{
+    long long g, e, k;
+#define DOT_SUM(N) { double t = 0.0; \
+                     GATHER_UNROLL for (k = 0; k < (N); ++k) t += buf[src[k]] * v[idx[k]]; \
+                     out[*tgt] = t; }
+    GROUPED_GATHER(grp, ngrp, DOT_SUM, idx)
+}
+#define gather_Jt(s, v, out) gather_dot((s)->xg_grp, (s)->xg_ngrp, (s)->xg_tgt, (s)->xg_src, \
+                                        (s)->xg_row, (s)->buf, (v), (out))
+#define gather_J(s, u, out) gather_dot((s)->rg_grp, (s)->rg_ngrp, (s)->rg_tgt, (s)->rg_src, \
+                                       (s)->rg_col, (s)->buf, (u), (out))
+
 int band_ldl(long long n, long long m, double* A, const double* tiny, long long* neg);
 typedef int (*colfun)(long long, const double**, const long long*, double**, const long long*);
 
@@ -176,18 +194,7 @@ int ws_evaluate(WS* s, const double* x, double* g, double* f, int derivs, int he
                 for (k = 0; k < nc * s->ngrad[b]; ++k) grad[gv[k]] += go[k] * s->d_f;
             }
         }
-        {
-            const long long* restrict tgt = s->xg_tgt;
-            const long long* restrict src = s->xg_src;
-            const long long* restrict xr = s->xg_row;
-            const double* restrict buf = s->buf;
-            const double* restrict y = s->y;
-            long long g, e;
-#define JTY_SUM(N) { double t = 0.0; \
-                     GATHER_UNROLL for (k = 0; k < (N); ++k) t += buf[src[k]] * y[xr[k]]; \
-                     Jty[*tgt] = t; }
-            GROUPED_GATHER(s->xg_grp, s->xg_ngrp, JTY_SUM, xr)
-        }
+        gather_Jt(s, s->y, Jty);
         for (k = 0; k < s->nterm; ++k)
             s->gap[k] = s->sgn[k] * (s->v[s->idx[k]] - s->bnd[k]);
     }
@@ -383,13 +390,62 @@ static double band_residual(long long n, long long m, const double* K, const dou
     }
 }
 
+/* ws_prepare's block part: Drow = D of each block row, and the pair products P[t] =
+   D[pr[t]] J[pp[t]] J[pq[t]], (D J_p) J_q formed once per run of the same row and p */
+static inline __attribute__((always_inline)) void pair_products(WS* s, const double* D)
+{
+    long long k, b, t, c;
+    for (b = 0; b < s->nb; ++b) {
+        long long nc = s->ncopy[b], R = s->R[b], nJ = s->nnzJ[b], np_ = s->npair[b];
+        const long long* restrict row = s->row[b];
+        const long long* restrict pq = s->pq[b];
+        const double* restrict J = s->J[b];
+        double* restrict Drow = s->Drow[b];
+        double* restrict P = s->P[b];
+        for (k = 0; k < nc * R; ++k) Drow[k] = D[row[k]];
+        {
+            const long long* restrict run_r = s->run_r[b];
+            const long long* restrict run_p = s->run_p[b];
+            const long long* restrict run_n = s->run_n[b];
+            long long u, nrun = s->nrun[b];
+            for (c = 0; c < nc; ++c) {
+                const double* restrict Jc = J + c * nJ;
+                const double* restrict Dc = Drow + c * R;
+                double* restrict Pc = P + c * np_;
+                for (u = 0, t = 0; u < nrun; ++u) {
+                    double dp = Dc[run_r[u]] * Jc[run_p[u]];
+                    long long t1 = t + run_n[u];
+                    for (; t < t1; ++t) Pc[t] = dp * Jc[pq[t]];
+                }
+            }
+        }
+    }
+}
+
+/* K[p] = 0 + its H, J_E, J_I^T D J_I terms in the order of the block scatters; the entries
+   without terms (most of the band) are 0 from the allocation and never written (the
+   diagonal, which the callers add to, is always in the plan) */
+static inline __attribute__((always_inline)) void gather_K(WS* s, double* restrict K)
+{
+    long long k;
+    const long long* restrict tgt = s->kg_tgt;
+    const long long* restrict src = s->kg_src;
+    const long long* spare = s->kg_src;   /* no second index array */
+    const double* restrict buf = s->buf;
+    long long g, e;
+#define K_SUM(N) { double a = 0.0; GATHER_UNROLL for (k = 0; k < (N); ++k) a += buf[src[k]]; \
+                   K[*tgt] = a; }
+    GROUPED_GATHER(s->kg_grp, s->kg_ngrp, K_SUM, spare)
+    (void)spare;
+}
+
 /* sig = sum over bound terms of w/gap; the inequality weights; the band matrix K; its
    factorisation A. Returns the factorisation's status; *neg its negative pivots. */
 int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
 {
     /* locals for every pointer: the stores into K would otherwise make the compiler reload
        the struct's fields in every iteration (they might alias) */
-    long long i, k, b, t, c;
+    long long i, k;
     long long nterm = s->nterm, n_x = s->n_x, n_g = s->n_g, n_kkt = s->n_kkt, m = s->m;
     const long long* restrict idx = s->idx;
     const unsigned char* restrict ineq = s->ineq;
@@ -416,46 +472,8 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
             D[i] = delta_c > 0 ? sg / (1.0 + delta_c * sg) : sg;  /* 1/(1/sg + dc) */
         } else { sig_s[i] = 1.0; inv_sig_s[i] = 1.0; D[i] = 0.0; }
     }
-    for (b = 0; b < s->nb; ++b) {
-        long long nc = s->ncopy[b], R = s->R[b], nJ = s->nnzJ[b], np_ = s->npair[b];
-        const long long* restrict row = s->row[b];
-        const long long* restrict pq = s->pq[b];
-        const double* restrict J = s->J[b];
-        double* restrict Drow = s->Drow[b];
-        double* restrict P = s->P[b];
-        for (k = 0; k < nc * R; ++k) Drow[k] = D[row[k]];
-        /* P[t] = D[pr[t]] J[pp[t]] J[pq[t]], the product (D J_p) J_q formed once per run
-           of the same row and p */
-        {
-            const long long* restrict run_r = s->run_r[b];
-            const long long* restrict run_p = s->run_p[b];
-            const long long* restrict run_n = s->run_n[b];
-            long long u, nrun = s->nrun[b];
-            for (c = 0; c < nc; ++c) {
-                const double* restrict Jc = J + c * nJ;
-                const double* restrict Dc = Drow + c * R;
-                double* restrict Pc = P + c * np_;
-                for (u = 0, t = 0; u < nrun; ++u) {
-                    double dp = Dc[run_r[u]] * Jc[run_p[u]];
-                    long long t1 = t + run_n[u];
-                    for (; t < t1; ++t) Pc[t] = dp * Jc[pq[t]];
-                }
-            }
-        }
-    }
-    {   /* K[p] = 0 + its H, J_E, J_I^T D J_I terms in the order of the block scatters; the
-           entries without terms (most of the band) are 0 from the allocation and never
-           written (the diagonal, which is added to below, is always in the plan) */
-        const long long* restrict tgt = s->kg_tgt;
-        const long long* restrict src = s->kg_src;
-        const long long* spare = s->kg_src;   /* no second index array */
-        const double* restrict buf = s->buf;
-        long long g, e;
-#define K_SUM(N) { double a = 0.0; GATHER_UNROLL for (k = 0; k < (N); ++k) a += buf[src[k]]; \
-                   K[*tgt] = a; }
-        GROUPED_GATHER(s->kg_grp, s->kg_ngrp, K_SUM, spare)
-        (void)spare;
-    }
+    pair_products(s, D);
+    gather_K(s, K);
     {
         const long long* restrict df = s->diag_free;
         const long long* restrict fi = s->free_idx;
@@ -465,6 +483,51 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
     }
     if (floor_copy(n_kkt, m, K, s->A, tiny, s->pivot_rel)) return -2;   /* NaN or inf in K */
     return band_ldl(n_kkt, m, s->A, tiny, neg);
+}
+
+/* fast._Run.least_squares_multipliers (Ipopt's constraint multiplier initialisation) at
+   the evaluated start, the same operations in the same order: the Newton matrix with no
+   Hessian (the block H values in buf set to 0: the caller evaluates again), Σ = 1 on the
+   free unknowns and D = 1 on the inequality rows, factored; then the system with the dual
+   infeasibility as right-hand side and no constraint residuals, and y from its solution.
+   Returns 0 with y in y_out, 1 where the matrix is singular or of the wrong inertia, 2
+   where y is not finite. Overwrites D, the pair products, K, A, rb, tg, tx, rhs, sol, dv. */
+int ws_ls_multipliers(WS* s, double* y_out)
+{
+    long long i, k, b, neg = 0;
+    long long n_x = s->n_x, n_g = s->n_g, n_kkt = s->n_kkt, nterm = s->nterm;
+    double* restrict K = s->K;
+    double* restrict zv = s->rb;
+    double* restrict b_s = s->tg;
+    double* restrict rx = s->tx;
+    double* restrict wx = s->dv;
+    double* restrict sol = s->sol;
+    for (i = 0; i < n_g; ++i) s->D[i] = s->ineq[i] ? 1.0 : 0.0;
+    for (b = 0; b < s->nb; ++b) memset(s->H[b], 0, s->ncopy[b] * s->nnzH[b] * sizeof(double));
+    pair_products(s, s->D);
+    gather_K(s, K);
+    for (k = 0; k < s->n_free; ++k) K[s->diag_free[k]] += 1.0 + 0.0;   /* Σ + δ_w */
+    for (k = 0; k < s->n_fixed; ++k) K[s->diag_fixed[k]] = 1.0;
+    for (k = 0; k < s->n_e; ++k) K[s->diag_e[k]] -= 0.0;
+    if (floor_copy(n_kkt, s->m, K, s->A, s->tiny, s->pivot_rel)) return 1;
+    if (band_ldl(n_kkt, s->m, s->A, s->tiny, &neg) != 0 || neg != s->n_e) return 1;
+    /* zv: the bound multipliers' sums per unknown and slack (np.bincount's order) */
+    memset(zv, 0, s->nv * sizeof(double));
+    for (k = 0; k < nterm; ++k) zv[s->idx[k]] += -s->sgn[k] * s->w[k];
+    for (i = 0; i < n_g; ++i) b_s[i] = s->ineq[i] ? -zv[n_x + i] : 0.0;
+    /* rx = -(grad + zv) + J^T b_s (the J^T sum first, as _Eval.jt) */
+    gather_Jt(s, b_s, rx);
+    for (i = 0; i < n_x; ++i) rx[i] = -(s->grad[i] + zv[i]) + rx[i];
+    memset(sol, 0, n_kkt * sizeof(double));
+    for (i = 0; i < n_x; ++i) sol[s->pos_x[i]] = s->fixed[i] ? 0.0 : rx[i];
+    band_solve(n_kkt, s->m, s->A, sol);
+    for (i = 0; i < n_x; ++i) wx[i] = s->fixed[i] ? 0.0 : sol[s->pos_x[i]];
+    /* y: the equality rows' from the solution, the inequality rows' J wx - b_s */
+    gather_J(s, wx, y_out);
+    for (i = 0; i < n_g; ++i)
+        y_out[i] = s->ineq[i] ? y_out[i] - b_s[i] : (s->eq[i] ? sol[s->pos_e[i]] : 0.0);
+    for (i = 0; i < n_g; ++i) if (!isfinite(y_out[i])) return 2;
+    return 0;
 }
 
 /* the constraint residuals: g_E - b_E, g_I - s, 0 elsewhere (into out) */
@@ -555,17 +618,7 @@ static void direction(WS* s, int use_c, int mu_zero)
     }
     for (i = 0; i < n_x; ++i) dv[i] = fixed[i] ? 0.0 : sol[pos_x[i]];
     /* J dx into dy, then the multipliers and slacks of every row */
-    {
-        const long long* restrict tgt = s->rg_tgt;
-        const long long* restrict src = s->rg_src;
-        const long long* restrict rc = s->rg_col;
-        const double* restrict buf = s->buf;
-        long long g, e;
-#define JU_SUM(N) { double t = 0.0; \
-                    GATHER_UNROLL for (k = 0; k < (N); ++k) t += buf[src[k]] * dv[rc[k]]; \
-                    dy[*tgt] = t; }
-        GROUPED_GATHER(s->rg_grp, s->rg_ngrp, JU_SUM, rc)
-    }
+    gather_J(s, dv, dy);
     for (i = 0; i < n_g; ++i) {
         if (ineq[i]) {
             double r_s = y[i] + rb[n_x + i];
@@ -1154,6 +1207,7 @@ def library():
                              ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)],
              None),
             ("ws_mean", [_P, _L], ctypes.c_double),
+            ("ws_ls_multipliers", [ctypes.POINTER(Workspace), _P], ctypes.c_int),
             ("ws_mehrotra_loop", [ctypes.POINTER(Workspace), ctypes.POINTER(Loop)], None),
             ("ws_linesearch_loop", [ctypes.POINTER(Workspace), ctypes.POINTER(LSLoop)],
              None),
