@@ -569,8 +569,8 @@ class _Frame:
         def view(start, shape):
             return self.buf[start:start + shape[0] * shape[1]].reshape(shape)
 
-        for it, q, d_blk, dJ, (fh, fp, fe), lay in zip(ev.blocks.items, ev.q, ev._d_blk,
-                                                       ev._dJ, kkt.flat, plans["layout"]):
+        for it, q, (fh, fp, fe), lay in zip(ev.blocks.items, ev.q, kkt.flat,
+                                            plans["layout"]):
             nc, R = it["row"].shape
             nz = it["var"].shape[1]
             ng = it["G_var"].shape[1] if it["fo"] is not None else 0
@@ -584,9 +584,9 @@ class _Frame:
                 "Drow": z((nc, R)), "fj": address(it["fj"]), "fo": address(it["fo"]),
                 "fh": address(it["fh"]), "nz": nz, "nq": q.shape[1], "ngrad": ng,
                 "var": it["var"], "G_var": it["G_var"] if ng else None,
-                # the run's numbers (set_data points the workspace at each run's own)
-                "q": np.ascontiguousarray(q), "d_blk": np.ascontiguousarray(d_blk),
-                "dJ": np.ascontiguousarray(dJ),
+                # the run's numbers: none kept here (set_data points the workspace at each
+                # run's own before anything reads them)
+                "q": None, "d_blk": None, "dJ": None,
                 "zb": z((nc, nz)), "rows": z((nc, R)), "lam": z((nc, R)),
                 "gob": z((nc, ng)) if ng else None, "fob": z(nc) if ng else None})
         self.ws = K.Workspace()
@@ -602,6 +602,7 @@ class _Frame:
                       **{k: v for k, v in plans.items() if k not in ("layout", "buf_size")})
         self._keep = K.fill(self.ws, arrays, self.blocks, sizes, PIVOT_REL, REFINE_STEPS,
                             REFINE_TOL, SLACK_MOVE)
+        self.ls = None   # the line-search C loop's scratch (_iterate_c_ls), made on first use
         self._scratch = [self.buf] + [blk[k] for blk in self.blocks
                                       for k in ("Drow", "zb", "rows", "lam", "gob", "fob")
                                       if blk[k] is not None]
@@ -1037,7 +1038,7 @@ class _Run:
         mode, a, n_x, fr = self.mode, self.a, self.n_x, self.frame
         nv, n_g, nt = self.nv, self.ev.n_g, len(self.idx)
         cap = self.max_iter + 2   # the filter gains at most one pair per iteration
-        ls = getattr(fr, "ls", None)
+        ls = fr.ls
         if ls is None or len(ls["filt"]) < 2 * cap:
             ls = fr.ls = {"v_t": np.zeros(nv), "g_t": np.zeros(n_g), "r": np.zeros(n_g),
                           "q": np.zeros(nt), "sdv": np.zeros(nv), "sdy": np.zeros(n_g),
