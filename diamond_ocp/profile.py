@@ -202,24 +202,30 @@ def _interval_time(ds, v0, a0, kappa, iterations: int = 200):
 
 
 def _bisect_time(ds, v0, a0, kappa, iterations):
-    """_interval_time by bisection on [0, t_hi] (t_hi doubled until u(t_hi) ≥ ds)."""
+    """_interval_time by bisection on [0, t_hi] (t_hi doubled until u(t_hi) ≥ ds).
+
+    An interval whose motion never covers ds (nodes that are no solution: the start or the
+    last iterate of a failed solve, with ṡ decaying towards 0 before the far node) has no time: its
+    bracket doubles until it overflows, and its time comes out inf or NaN, quietly (its
+    solve is reported as failed; the profile is never used as a trajectory)."""
     lo = np.zeros_like(ds)
-    hi = 2 * ds / np.maximum(v0 + np.sqrt(np.maximum(v0**2 + 2 * a0 * ds, 0)), 1e-300)
-    hi = np.where(np.isfinite(hi) & (hi > 0), hi, 1.0)
-    for _ in range(200):
-        u, ud, _, _ = _linear_motion(hi, v0, a0, kappa)
-        short = (u < ds) & (ud > 0)
-        if not np.any(short):
-            break
-        hi = np.where(short, 2 * hi, hi)
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        u, ud, _, _ = _linear_motion(mid, v0, a0, kappa)
-        below = (u < ds) & (ud > 0)
-        lo = np.where(below, mid, lo)
-        hi = np.where(below, hi, mid)
-        if np.all(hi - lo <= 4 * np.spacing(hi)):
-            break
+    with np.errstate(over="ignore", invalid="ignore"):
+        hi = 2 * ds / np.maximum(v0 + np.sqrt(np.maximum(v0**2 + 2 * a0 * ds, 0)), 1e-300)
+        hi = np.where(np.isfinite(hi) & (hi > 0), hi, 1.0)
+        for _ in range(200):
+            u, ud, _, _ = _linear_motion(hi, v0, a0, kappa)
+            short = (u < ds) & (ud > 0) & np.isfinite(hi)
+            if not np.any(short):
+                break
+            hi = np.where(short, 2 * hi, hi)
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            u, ud, _, _ = _linear_motion(mid, v0, a0, kappa)
+            below = (u < ds) & (ud > 0)
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+            if np.all(hi - lo <= 4 * np.spacing(hi)):
+                break
     return 0.5 * (lo + hi)
 
 
