@@ -151,7 +151,9 @@ def test_scaling_breakdown_sweeps_subprocesses(quick):
         for solver in ("fast", "ipopt"):
             b = rep["breakdown"][method][solver]
             parts = b["model"] + b["nlp_data"] + b["backoff_check"] + b["nlp_solve_total"]
-            assert b["rest"] == pytest.approx(b["total"] - parts)
+            assert b["rest"] >= 0   # per task, before the median
+            if b["calls"] == 1:     # one task (QUICK): the columns add up
+                assert b["rest"] == pytest.approx(b["total"] - parts)
             assert b["model"] > 0 and b["nlp_solve_total"] > 0
             assert all(v["iterations"] > 0 for v in b["nlp_solve"].values())
         s = rep["sweeps"][method]

@@ -256,7 +256,9 @@ def probing(planner: Planner):
 
 
 def breakdown(planner: Planner, tasks, method: str, N: int) -> dict:
-    """Where the time of a new task goes (medians over the tasks) [s]."""
+    """Where the time of a new task goes [s]: each column the median over the tasks of its
+    own figure, the rest included (a task's total less its categories, never negative), so
+    the columns need not add up to the median total."""
     rows = []
     for task in tasks:
         forget_tasks()
@@ -282,8 +284,9 @@ def breakdown(planner: Planner, tasks, method: str, N: int) -> dict:
                               "in_calls": len(seen)}
     out["nlp_solve"] = solves
     out["nlp_solve_total"] = sum(v["time"] for v in solves.values())
-    out["rest"] = out["total"] - out["model"] - out["nlp_data"] - out["backoff_check"] \
-        - out["nlp_solve_total"]
+    out["rest"] = _median([r[0] - sum(r[1].get(cat, 0.0) for cat in
+                                      ("model", "nlp_data", "backoff_check"))
+                           - sum(r[2].values()) for r in rows])
     return out
 
 
@@ -1141,7 +1144,8 @@ def markdown(rep: dict) -> str:
               "Exclusive times: the model along the path (path, workspace check, every "
               "evaluation of the model, those of the checks included), the NLP's data, the "
               "NLP solves per option set, the convex back-off check, the rest (grids, guess, "
-              "profile, Result).", "",
+              "profile, Result). Each column is the median of its own figure over the tasks, so "
+              "the columns need not add up to the total.", "",
               "| method | NLP solver | total | model | NLP data | NLP solves (solves, iterations, "
               "ms per iteration) | back-off check | rest |", "|---|---|---|---|---|---|---|---|"]
     for method, by_solver in rep["breakdown"].items():
