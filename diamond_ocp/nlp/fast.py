@@ -40,6 +40,16 @@ from .ipopt import Solution
 # Ipopt's defaults where the algorithm is Ipopt's (names as in its options)
 BOUND_PUSH = 1e-2        # initial point at least this far inside a bound (relative)
 BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
+# A cold start of the Mehrotra mode is pushed this far inside its bounds instead (as
+# bound_push and bound_frac). The convex NLP's starting guess tapers b, c to 0 at the path
+# ends; at 1e-2 the objective's gradient there (~1/c²) makes the first dual infeasibility
+# ~30 (~1 at 1e-1) and the predictor-corrector then drives μ down to ~1e-5 while the cones'
+# residuals c² − b grow to ~0.5, which its steps (α 0.1–0.4) remove over ~6–20 iterations.
+# Measured on the nine distinct test tasks, N = 200 (tests/conftest.py kinds): 265 → 210
+# iterations (off_centre_big_corner 46 → 24, unequal_heights 39 → 26, arm_through_pi
+# 38 → 24, none more than before), T the same to 1e-11; 207–213 for any push in 0.05–0.5,
+# 437 at 1e-3; N = 400: 288 → 250, N = 1000: 314 → 281.
+MEHROTRA_PUSH = 1e-1
 # A line-search solve that fails is restarted once from the same start pushed only this far
 # inside its bounds (bound_push = bound_frac). The jerk NLP's b = ṡ² near the path ends is
 # ~1e-7–1e-4 (and c = ṡ ~1e-4–1e-2) on the short ramp intervals; pushed to 1e-2 they break
@@ -497,10 +507,12 @@ class FastSolver:
     def _run(self, kkt, blocks, data, mode, max_iter, observer, push=None,
              warm: bool = False):
         """One interior-point run from data.x0, pushed inside the bounds by push (Ipopt's
-        bound_push and bound_frac; default BOUND_PUSH, BOUND_FRAC), or with warm=True as a
-        warm start (WARM_PUSH, WARM_MU): its outcome (status, x, f, iterations, message,
-        (lam_g, lam_x))."""
+        bound_push and bound_frac; default MEHROTRA_PUSH in the Mehrotra mode, else
+        BOUND_PUSH, BOUND_FRAC), or with warm=True as a warm start (WARM_PUSH, WARM_MU): its
+        outcome (status, x, f, iterations, message, (lam_g, lam_x))."""
         ev = _Eval(blocks, data.p, self.band)
+        if push is None and mode["mehrotra"]:
+            push = MEHROTRA_PUSH
         pf = {} if push is None else {"push": push, "frac": push}
         if warm:
             pf = {"push": WARM_PUSH, "frac": WARM_PUSH, "warm": True}
