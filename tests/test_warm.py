@@ -112,7 +112,10 @@ def test_a_failed_warm_start_goes_on_cold(battery, monkeypatch):
     warm, _ = C._solve(problem, dyn, solvers, fine, warm=point)
     assert warm.nlp_solver == "fast"
     assert "cold after a warm start failed" in warm.message, warm.message
-    assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-12
+    # the cold run after the failure starts from data.x0 (the warm point moved onto the
+    # grid), not from the cold solve's guess: the same optimum to 1e-10, as above (2.8e-12
+    # measured)
+    assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-10
 
 
 @pytest.mark.parametrize("name", ["battery", "velocity_bound"])
