@@ -33,7 +33,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-__all__ = ["ColumnFunction", "CompiledLibrary", "cache_dir", "compiler"]
+__all__ = ["ColumnFunction", "CompiledLibrary", "address", "cache_dir", "compiler"]
 
 # Flags of every compilation (the probe of compiler() included). Measured with gcc 12 on a
 # 2000-instruction SX Function (rows, Jacobian, Lagrangian Hessian of one interval):
@@ -248,8 +248,9 @@ def _check_dense(f: ca.Function) -> None:
                              "only dense inputs are supported")
 
 
-def _address(a: np.ndarray) -> int:
-    """Address of a[0, ...]; c_char.from_buffer takes 0.3 us, a.ctypes.data 1.3 us."""
+def address(a: np.ndarray) -> int:
+    """Address of a[0, ...] (a C-contiguous array: the caller's to ensure); c_char.from_buffer
+    takes 0.3 us, a.ctypes.data 1.3 us."""
     try:
         return _addressof(_from_buffer(a))
     except (TypeError, ValueError, BufferError):  # read-only, not contiguous or empty
@@ -378,7 +379,7 @@ class ColumnFunction:
                 self._out_ptr[index] = a.ctypes.data
             self._out_stride[index] = stride
         else:
-            self._in_ptr[index] = _address(a)
+            self._in_ptr[index] = address(a)
             self._in_stride[index] = stride
         self._seen[slot], self._rows[slot] = a, rows
 

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import profile_kernel
+
 B_FLOOR = 0.0  # m^2/s^2: solver round-off below zero in b = ṡ² is clipped to this
 
 
@@ -153,7 +155,16 @@ class LinearAccelerationProfile(_Timed):
     def sample(self, t: np.ndarray):
         """(s, ṡ, s̈, s⃛) at times t [s], each (n,)."""
         t = np.asarray(t, dtype=float)
-        k, tau = self._locate(t)
+        if t.ndim == 1:
+            out = profile_kernel.sample(t, self.t, self.s, self.b, self.a, self.dt,
+                                        self.kappa)
+            if out is not None:
+                return out
+        return self._sample_numpy(*self._locate(t))
+
+    def _sample_numpy(self, k, tau):
+        """sample's formulas in numpy at the times tau into the intervals k (the fallback
+        and the reference of profile_kernel's)."""
         kappa = self.kappa[k]
         forward = self.b[k] <= self.b[k + 1]
         ds = self.s[k + 1] - self.s[k]
@@ -180,8 +191,20 @@ def _interval_time(ds, v0, a0, kappa, iterations: int = 200):
     on the way, so the iteration converges quadratically. Where it has not converged to a
     few ulp (a start from rest with a tiny acceleration), bisection on [0, t_hi] decides.
     A start from rest needs a0 + κ·0 > 0 or, with a0 = 0, κ > 0 (b_k = 0 and b_{k+1} > 0
-    imply it).
+    imply it). The Newton steps run in C where the library is compiled (profile_kernel.py,
+    each interval until it has converged), else here (until all have).
     """
+    c = profile_kernel.interval_time(ds, v0, a0, kappa, NEWTON_STEPS)
+    if c is None:
+        return _interval_time_numpy(ds, v0, a0, kappa, iterations)
+    t, bad = c
+    if np.any(bad):
+        t[bad] = _bisect_time(ds[bad], v0[bad], a0[bad], kappa[bad], iterations)
+    return t
+
+
+def _interval_time_numpy(ds, v0, a0, kappa, iterations: int = 200):
+    """_interval_time in numpy (the fallback and the reference of profile_kernel's)."""
     v1 = np.sqrt(np.maximum(v0**2 + 2 * a0 * ds + kappa * ds**2, 0.0))
     t = 2 * ds / np.maximum(v0 + v1, 1e-300)
     t = np.where(np.isfinite(t) & (t > 0), t, 1.0)

@@ -4,8 +4,12 @@ accelerations, the interval times and the exact sampling, against closed forms."
 import numpy as np
 import pytest
 
+from diamond_ocp import profile_kernel
 from diamond_ocp.profile import (LinearAccelerationProfile, _interval_time,
-                                 _project_accelerations, _solve_121)
+                                 _interval_time_numpy, _project_accelerations, _solve_121)
+
+compiled = pytest.mark.skipif(profile_kernel.functions() is None,
+                              reason="no C compiler: the profile runs in numpy only")
 
 
 def _T(n):
@@ -42,7 +46,9 @@ def test_projection_is_the_least_change_onto_the_links():
     np.testing.assert_allclose(p, expected, rtol=0, atol=1e-10)
 
 
-@pytest.mark.parametrize("kappa", [-400.0, -1e-6, 0.0, 1e-6, 900.0])
+# κ t² spans 1e-10 … 3 over these: the series of both codes and (at -4e4, 1e6) the
+# transcendental forms of profile_kernel's
+@pytest.mark.parametrize("kappa", [-4e4, -400.0, -1e-6, 0.0, 1e-6, 900.0, 1e6])
 def test_interval_time_against_the_closed_form(kappa):
     ds = np.array([1e-3, 2e-3, 5e-4])
     v0 = np.array([0.0, 0.7, 2.0])
@@ -69,3 +75,80 @@ def test_profile_passes_through_its_nodes():
     s_t, sd_t, _, _ = prof.sample(prof.t)
     np.testing.assert_allclose(s_t, s, rtol=0, atol=1e-15)
     np.testing.assert_allclose(sd_t**2, prof.b, rtol=1e-9, atol=1e-12)
+
+
+def _random_profile(seed, n=60):
+    """A profile from rest to rest on uneven intervals: s̈ speeding up, then braking, with
+    wiggles and noise (κ up to ~2e5/s², κt² up to ~0.4), b = ṡ² from the links and s̈
+    moved so that b ends at rest."""
+    rng = np.random.default_rng(seed)
+    s = np.cumsum(np.r_[0.0, rng.uniform(2e-4, 5e-3, n)])
+    x = s / s[-1]
+    w = np.sin(np.pi * x) ** 2   # 0 at the ends: s̈ there stays ±50 m/s²
+    a = 50 * np.cos(np.pi * x) * (1 + 0.5 * np.sin(6 * np.pi * x)) \
+        + rng.normal(scale=20.0, size=n + 1) * w
+    ds = np.diff(s)
+
+    def b_of(a):
+        return np.r_[0.0, np.cumsum(ds * (a[:-1] + a[1:]))]
+    a = a - b_of(a)[-1] / np.sum(ds * (w[:-1] + w[1:])) * w
+    b = b_of(a)
+    b[-1] = 0.0
+    assert np.all(b[1:-1] > 0)
+    prof = LinearAccelerationProfile.from_nodes(s, b, a)
+    assert np.all(np.isfinite(prof.dt)) and prof.duration < 1.0
+    return prof
+
+
+@compiled
+@pytest.mark.parametrize("seed", range(4))
+def test_the_c_interval_times_are_numpys(seed):
+    """profile_kernel's Newton iteration against profile.py's: a few ulp apart (libm against
+    numpy's transcendental functions, per-interval against all-interval convergence), over
+    κt² from ~1e-9 to ~10 and starts at rest."""
+    rng = np.random.default_rng(seed)
+    n = 400
+    ds = rng.uniform(1e-4, 5e-3, n)
+    v0 = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0.0, 3.0, n))
+    a0 = rng.uniform(1.0, 300.0, n) * np.where(v0 > 0, rng.choice([-1.0, 1.0], n), 1.0)
+    kappa = rng.choice([-1.0, 1.0], n) * 10 ** rng.uniform(-4, 6.5, n)
+    with np.errstate(all="ignore"):
+        t_c = _interval_time(ds, v0, a0, kappa)
+        t_n = _interval_time_numpy(ds, v0, a0, kappa)
+    both = np.isfinite(t_c) & np.isfinite(t_n)
+    assert np.array_equal(np.isfinite(t_c), np.isfinite(t_n))
+    assert both.sum() > 0.8 * n
+    assert np.all(np.abs(t_c[both] - t_n[both]) <= 16 * np.spacing(t_n[both]))
+
+
+@compiled
+@pytest.mark.parametrize("seed", range(4))
+def test_the_c_sampling_is_numpys(seed):
+    """LinearAccelerationProfile.sample (C) against its numpy formulas at increasing,
+    shuffled, out-of-range and NaN times: equal to rounding and NaN at the same places. The
+    bar, 1e-13 of the largest value of each output, is ~500 ulp of it: the two codes'
+    sinh/cosh differ by an ulp or two, and s̈, s⃛ = κṡ carry κ up to ~2e5/s² here."""
+    prof = _random_profile(seed)
+    rng = np.random.default_rng(seed)
+    T = prof.duration
+    t = np.concatenate([np.linspace(-0.1 * T, 1.1 * T, 3001), prof.t, rng.permutation(
+        rng.uniform(0, T, 500)), [np.nan, T, 0.0]])
+    c = prof.sample(t)
+    n = prof._sample_numpy(*prof._locate(t))
+    for x, y in zip(c, n):
+        assert np.array_equal(np.isnan(x), np.isnan(y))
+        ok = ~np.isnan(y)
+        assert np.max(np.abs(x[ok] - y[ok])) <= 1e-13 * np.max(np.abs(y[ok]))
+
+
+def test_without_the_library_the_profile_is_the_same(monkeypatch):
+    """Where profile_kernel is not compiled, the profile comes from profile.py's numpy
+    code: the same interval times and samples to rounding."""
+    prof = _random_profile(7)
+    t = np.linspace(0.0, prof.duration, 777)
+    c = prof.sample(t)
+    monkeypatch.setattr(profile_kernel, "functions", lambda: None)
+    prof_n = LinearAccelerationProfile.from_nodes(prof.s, prof.b, prof.a)
+    np.testing.assert_allclose(prof_n.dt, prof.dt, rtol=1e-14)
+    for x, y in zip(c, prof_n.sample(t)):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-13 * np.max(np.abs(y)))
