@@ -170,24 +170,25 @@ def test_a_failing_fast_solve_falls_back_to_ipopt_and_says_so(battery, monkeypat
 
 def test_a_failed_line_search_solve_is_restarted_once_before_the_fallback(battery,
                                                                           monkeypatch):
-    """A jerk solve whose first run fails is run again from a start pushed RESTART_PUSH
-    inside its bounds (not handed to Ipopt), and says so; the restart reaches the same T
-    (the optimum does not depend on the start: 1e-9 is the fast solver's bar against
-    Ipopt)."""
+    """A jerk solve whose first run fails is run again from a start pushed the mode's
+    restart_push inside its bounds (not handed to Ipopt), and says so; the restart reaches
+    the same T (the optimum does not depend on the start: 1e-9 is the fast solver's bar
+    against Ipopt)."""
     p = fixed(battery)
     reference = Planner(p).solve(p)
     real, pushes = F.FastSolver._run, []
+    first, again = F.MODES["jerk"]["bound_push"], F.MODES["jerk"]["restart_push"]
 
     def first_fails(self, kkt, blocks, data, mode, max_iter, observer, push=None):
         pushes.append(push)
-        if push is None:
+        if not mode["mehrotra"] and push == first:
             return (Status.FAILED, data.x0, float("nan"), 5, "forced failure", None)
         return real(self, kkt, blocks, data, mode, max_iter, observer, push)
 
     monkeypatch.setattr(F.FastSolver, "_run", first_fails)
     r = Planner(p).solve(p)
     assert r.nlp_solver == "fast"
-    assert F.RESTART_PUSH in pushes
+    assert first != again and again in pushes
     jerk_attempts = [a for a in r.info["attempts"] if "restarted" in a[1]]
     assert jerk_attempts and "forced failure" in jerk_attempts[0][1]
     assert r.traversal_time == pytest.approx(reference.traversal_time, rel=1e-9)

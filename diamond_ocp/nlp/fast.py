@@ -19,9 +19,10 @@ Two modes, as Ipopt's option sets (ipopt.OPTION_SETS) ask:
   equality constraints. Without an observer its loop is one C call too (_Run._iterate_c_ls;
   the filter's ∇f·dx through numpy's BLAS ddot, kernel.blas_dot, and in Python without it).
 There is no restoration phase: where the line search fails (or a NaN appears) in the
-line-search mode, the solve is restarted once from the same start pushed less far inside
-its bounds (RESTART_PUSH); where that fails too, or the iteration limit is reached, the
-solve reports failure and the caller falls back to Ipopt.
+line-search mode, the solve is restarted once from the same start pushed otherwise inside
+its bounds (the mode's bound_push first, then its restart_push: RESTART_PUSH); where that
+fails too, or the iteration limit is reached, the solve reports failure and the caller
+falls back to Ipopt.
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ from .ipopt import Solution
 # Ipopt's defaults where the algorithm is Ipopt's (names as in its options)
 BOUND_PUSH = 1e-2        # initial point at least this far inside a bound (relative)
 BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
-# A cold start of the Mehrotra mode is pushed this far inside its bounds instead (as
-# bound_push and bound_frac). The convex NLP's starting guess tapers b, c to 0 at the path
+# A cold start of the Mehrotra mode is pushed this far inside its bounds instead (its
+# MODES bound_push). The convex NLP's starting guess tapers b, c to 0 at the path
 # ends; at 1e-2 the objective's gradient there (~1/c²) makes the first dual infeasibility
 # ~30 (~1 at 1e-1) and the predictor-corrector then drives μ down to ~1e-5 while the cones'
 # residuals c² − b grow to ~0.5, which its steps (α 0.1–0.4) remove over ~6–20 iterations.
@@ -50,15 +51,17 @@ BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
 # 38 → 24, none more than before), T the same to 1e-11; 207–213 for any push in 0.05–0.5,
 # 437 at 1e-3; N = 400: 288 → 250, N = 1000: 314 → 281.
 MEHROTRA_PUSH = 1e-1
-# A line-search solve that fails is restarted once from the same start pushed only this far
-# inside its bounds (bound_push = bound_frac). The jerk NLP's b = ṡ² near the path ends is
-# ~1e-7–1e-4 (and c = ṡ ~1e-4–1e-2) on the short ramp intervals; pushed to 1e-2 they break
-# the kinematic links at every node of the ramps (8 of b at N = 200, 139 at N = 3200), and
-# at N = 3200 the monotone barrier at μ = 1e-3 then drives b, c at a few nodes next to the
-# ends onto their bound (gaps 1e-7 down to 1e-12, bound multipliers 1e3–1e10, δ_w up to
-# 1e5) until the line search fails (a restoration phase would be needed). From a start that
-# keeps those values the same tasks converge in ~50 iterations (the first solve is kept
-# as it is where it converges: only failures are restarted).
+# How far a cold solve pushes its start inside the bounds (bound_push = bound_frac): the
+# mode's "bound_push" (default BOUND_PUSH); where a line-search run fails it is restarted
+# once from the same start pushed by the mode's "restart_push" (default RESTART_PUSH). The jerk NLP's b = ṡ² near the path ends is ~1e-7–1e-4 (and c = ṡ
+# ~1e-4–1e-2) on the short ramp intervals; pushed to 1e-2 they break the kinematic links at
+# every node of the ramps (8 of b at N = 200, 139 at N = 3200), and at N = 3200 the
+# monotone barrier at μ = 1e-3 then drives b, c at a few nodes next to the ends onto their
+# bound (gaps 1e-7 down to 1e-12, bound multipliers 1e3–1e10, δ_w up to 1e5) until the line
+# search fails (a restoration phase would be needed): 2 of the first 5 new battery tasks
+# at N = 3200 (126 and 93 iterations with the restart). The jerk mode therefore pushes
+# only 1e-8 first (then 1e-2): the same 5 tasks 47–50 iterations, no restart, T the same
+# to 6e-12; N = 100 ~2 iterations fewer, N = 200–1600 within ±3 of the old counts.
 RESTART_PUSH = 1e-8
 # A warm start (data.x0 is a solution of the same task, on this grid or moved onto it) is
 # pushed only WARM_PUSH inside the bounds, its bound multipliers are μ / gap with μ =
@@ -96,9 +99,12 @@ SLACK_MOVE = 2.2e-16 ** 0.75  # Ipopt's slack_move: a gap kept at least this, re
 
 # tolerances of each option set (Ipopt's counterparts in ipopt.OPTION_SETS)
 MODES = {
-    "convex": {"mehrotra": True, "tol": 1e-11, "acceptable_tol": 1e-8},
-    "convex_start": {"mehrotra": True, "tol": 1e-5, "acceptable_tol": 1e-4},
-    "jerk": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7, "mu_init": 1e-3},
+    "convex": {"mehrotra": True, "tol": 1e-11, "acceptable_tol": 1e-8,
+               "bound_push": MEHROTRA_PUSH},
+    "convex_start": {"mehrotra": True, "tol": 1e-5, "acceptable_tol": 1e-4,
+                     "bound_push": MEHROTRA_PUSH},
+    "jerk": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7, "mu_init": 1e-3,
+             "bound_push": RESTART_PUSH, "restart_push": BOUND_PUSH},
     "jerk_fallback": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7,
                       "mu_init": 1e-1},
 }
@@ -460,17 +466,18 @@ class FastSolver:
                            f"{restart['first_message']})")
         else:
             status, x, f, iters, message, lam = self._run(kkt, blocks, data, mode, max_iter,
-                                                          observer)
+                                                          observer, mode.get("bound_push"))
         if status == Status.FAILED and not mode["mehrotra"] and iters < max_iter:
-            # the line-search mode's failures: once more from the start, pushed less far
-            # inside the bounds (RESTART_PUSH), with the iterations left
+            # the line-search mode's failures: once more from the start, pushed by the
+            # mode's restart_push (RESTART_PUSH) inside the bounds, with the iterations left
             iters = max(iters, 0)
+            push = mode.get("restart_push", RESTART_PUSH)
             restart = {"first_message": message, "first_iterations": iters,
-                       "bound_push": RESTART_PUSH}
+                       "bound_push": push}
             status, x, f, more, message, lam = self._run(
-                kkt, blocks, data, mode, max_iter - iters, observer, RESTART_PUSH)
+                kkt, blocks, data, mode, max_iter - iters, observer, push)
             iters += more
-            message = (f"{message} (restarted with bound_push {RESTART_PUSH:g} after "
+            message = (f"{message} (restarted with bound_push {push:g} after "
                        f"{restart['first_iterations']} iterations: {restart['first_message']})")
         lam_g, lam_x = lam if lam is not None else (None, None)
         return Solution(status=status, x=x, f=f, iterations=iters, message=message,
@@ -507,12 +514,12 @@ class FastSolver:
     def _run(self, kkt, blocks, data, mode, max_iter, observer, push=None,
              warm: bool = False):
         """One interior-point run from data.x0, pushed inside the bounds by push (Ipopt's
-        bound_push and bound_frac; default MEHROTRA_PUSH in the Mehrotra mode, else
-        BOUND_PUSH, BOUND_FRAC), or with warm=True as a warm start (WARM_PUSH, WARM_MU): its
+        bound_push and bound_frac; default the mode's bound_push, else BOUND_PUSH and
+        BOUND_FRAC), or with warm=True as a warm start (WARM_PUSH, WARM_MU): its
         outcome (status, x, f, iterations, message, (lam_g, lam_x))."""
         ev = _Eval(blocks, data.p, self.band)
-        if push is None and mode["mehrotra"]:
-            push = MEHROTRA_PUSH
+        if push is None:
+            push = mode.get("bound_push")
         pf = {} if push is None else {"push": push, "frac": push}
         if warm:
             pf = {"push": WARM_PUSH, "frac": WARM_PUSH, "warm": True}
