@@ -737,11 +737,13 @@ class _Run:
         self.f = self._f.value
 
     def fg(self, v):
-        """(f, g) at the point v (scaled), g a new array."""
+        """(f, g) at the point v (scaled), g a new array; NaN, NaN where a block function
+        fails there (the blocks before it have written their rows: none is kept)."""
         g = np.empty(self.ev.n_g)
         flag = self.C["ws_evaluate"](ctypes.byref(self.ws), v.ctypes.data, g.ctypes.data,
                                      ctypes.byref(self._f), 0, 0)
         if flag:
+            g.fill(np.nan)
             return np.nan, g
         return self._f.value, g
 

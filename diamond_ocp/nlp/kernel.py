@@ -937,6 +937,16 @@ static int ls_acceptable(const LSLOOP* p, double alpha, double th_t, double ph_t
     return 0;
 }
 
+/* a trial point where a block function failed: f and every row NaN (fast._Run.fg), so that
+   neither the filter nor the second-order correction reads the rows the blocks before it
+   wrote or the last trial's */
+static void trial_failed(const WS* s, LSLOOP* p, double* f)
+{
+    long long i;
+    *f = NAN;
+    for (i = 0; i < s->n_g; ++i) p->g_t[i] = NAN;
+}
+
 /* The interior-point iterations of the line-search mode from the evaluated start, as the
    Python loop of fast._Run._iterate_python does them without an observer (the reference:
    the tests hold the two to the same bits): the termination tests and the best acceptable
@@ -1017,7 +1027,7 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
             double f_t, th_t, ph_t, tiny = 0.0;
             ++p->n_trial;
             for (i = 0; i < nv; ++i) p->v_t[i] = s->v[i] + alpha * s->dv[i];
-            if (ws_evaluate(s, p->v_t, p->g_t, &f_t, 0, 0)) f_t = NAN;
+            if (ws_evaluate(s, p->v_t, p->g_t, &f_t, 0, 0)) trial_failed(s, p, &f_t);
             ws_theta_phi(s, p->v_t, p->g_t, f_t, mu, tp);
             th_t = tp[0]; ph_t = tp[1];
             if (ls_acceptable(p, alpha, th_t, ph_t, theta, phi, dphi, theta_max, theta_min,
@@ -1045,7 +1055,7 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
                     direction(s, 1, 0);
                     ws_alphas(s, tau, &a_soc, &ad_soc);
                     for (i = 0; i < nv; ++i) p->v_t[i] = s->v[i] + a_soc * s->dv[i];
-                    if (ws_evaluate(s, p->v_t, p->g_t, &f_s, 0, 0)) f_s = NAN;
+                    if (ws_evaluate(s, p->v_t, p->g_t, &f_s, 0, 0)) trial_failed(s, p, &f_s);
                     ws_theta_phi(s, p->v_t, p->g_t, f_s, mu, tp);
                     th_s = tp[0]; ph_s = tp[1];
                     if (ls_acceptable(p, alpha, th_s, ph_s, theta, phi, dphi, theta_max,
