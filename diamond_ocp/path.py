@@ -33,6 +33,7 @@ from functools import cached_property, lru_cache
 import casadi as ca
 import numpy as np
 
+from . import path_kernel
 from .config import PathSpec
 
 S1_TOL = 1e-12  # m, tolerance of the arc-length fixed point for ŝ₁
@@ -187,19 +188,27 @@ class Path:
 
     def eval(self, s, order: int = 0, side: str = "right") -> np.ndarray:
         """d^order f / ds^order at s (array, m), shape (len(s), 2); at a segment joint the
-        derivative of the segment after it, or before it with side="left"."""
-        s = np.atleast_1d(np.asarray(s, dtype=float))
-        idx = self.segment_index(s, side)
-        out = np.empty(s.shape + (2,))
-        for i, seg in enumerate(self.segments):
-            m = idx == i
-            if np.any(m):
-                out[m] = seg.eval(s[m] - seg.s0, order)
-        return out
+        derivative of the segment after it, or before it with side="left" (derivatives'
+        Horner scheme; Segment.eval sums the powers instead)."""
+        return self.derivatives(s, order + 1, side)[:, order]
+
+    @cached_property
+    def _tables(self) -> path_kernel.Tables:
+        return path_kernel.Tables([seg.s0 for seg in self.segments],
+                                  [seg.derivative_matrix for seg in self.segments])
 
     def derivatives(self, s, orders: int = 4, side: str = "right") -> np.ndarray:
-        """f and its first orders − 1 s-derivatives at s: (len(s), orders, 2)."""
+        """f and its first orders − 1 s-derivatives at s: (len(s), orders, 2), orders ≤ 6;
+        in C where it is compiled (path_kernel.py, the same bits), else here."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
+        if s.ndim == 1:
+            out = self._tables.evaluate(s, orders * 2, side == "left")
+            if out is not None:
+                return out.reshape(len(s), orders, 2)
+        return self._derivatives_numpy(s, orders, side)
+
+    def _derivatives_numpy(self, s, orders: int, side: str) -> np.ndarray:
+        """derivatives in numpy, segment by segment (the fallback and the reference)."""
         idx = self.segment_index(s, side)
         out = np.empty((len(s), orders, 2))
         for i, seg in enumerate(self.segments):

@@ -110,3 +110,41 @@ def test_right_to_left_mirrors_x(battery):
     a, b = ltr.eval(s), rtl.eval(s)
     np.testing.assert_allclose(b[:, 0], -a[:, 0], atol=1e-15)
     np.testing.assert_allclose(b[:, 1], a[:, 1], atol=1e-15)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_the_c_evaluation_is_the_numpy_one_to_the_bit(battery, side):
+    """path_kernel's Horner loop against Path._derivatives_numpy (the same operations in
+    the same order): the same bits at random points, at the joints (either side), outside
+    [0, L] and at NaN; and Path.eval against each Segment's own power sums to rounding."""
+    from diamond_ocp import path_kernel
+    if path_kernel._function() is None:
+        pytest.skip("no C compiler: the path is evaluated in numpy only")
+    for spec in (battery.path, variants(battery)["off_centre_big_corner"].path):
+        path = build_path(spec)
+        rng = np.random.default_rng(1)
+        s = np.concatenate([rng.uniform(-0.01, path.length + 0.01, 3000), path.joints,
+                            [np.nan]])
+        for orders in (1, 4, 6):
+            c = path.derivatives(s, orders, side)
+            n = path._derivatives_numpy(s, orders, side)
+            assert np.array_equal(c, n, equal_nan=True), (orders, side)
+        inside = np.sort(rng.uniform(0, path.length, 500))
+        k = path.segment_index(inside, side)
+        for order in (0, 1, 2, 3):
+            by_segment = np.array([path.segments[j].eval(np.array([x - path.segments[j].s0]),
+                                                         order)[0]
+                                   for x, j in zip(inside, k)])
+            scale = np.max(np.abs(by_segment)) + 1
+            np.testing.assert_allclose(path.eval(inside, order, side), by_segment, rtol=0,
+                                       atol=1e-14 * scale)
+
+
+def test_without_the_library_the_path_is_evaluated_in_numpy(battery, monkeypatch):
+    from diamond_ocp import path_kernel
+    path = build_path(battery.replace(path={"place": [0.11, -0.72]}).path)
+    s = np.linspace(0, path.length, 333)
+    c = path.derivatives(s, 5)
+    monkeypatch.setattr(path_kernel, "_function", lambda: None)
+    assert np.array_equal(path.derivatives(s, 5), path._derivatives_numpy(s, 5, "right"))
+    np.testing.assert_array_equal(path.derivatives(s, 5), c)
