@@ -166,7 +166,7 @@ class ConvexNLP:
         ones = np.ones(N)
         for lim, sh in zip(acc + spd, self._acc + self._spd):
             f_int = factors.get(lim.name, ones)
-            f_node = np.minimum(np.append(f_int, 1.0), np.insert(f_int, 0, 1.0))
+            f_node = R.node_factors(f_int)
             if lim.order == 2:
                 lo, hi = R.row_bounds(lim, f_int)
                 lbg[rows[f"{lim.name}@mid"]] = lo[:, None]
@@ -182,7 +182,7 @@ class ConvexNLP:
         ub_b = np.full(N + 1, np.inf)
         for lim in spd:
             f_int = factors.get(lim.name, ones)
-            f_node = np.minimum(np.append(f_int, 1.0), np.insert(f_int, 0, 1.0))
+            f_node = R.node_factors(f_int)
             ub_b = np.minimum(ub_b, speed_b_max(nodes, lim, f_node))
         ub_b[[0, -1]] = 0.0  # rest to rest
         inf = np.inf

@@ -272,7 +272,7 @@ class JerkNLP:
             for name in names:
                 lbg[rows[name]], ubg[rows[name]] = lo[:, None], hi[:, None]
             if sh.order == 2:
-                f_node = np.minimum(np.append(f_int, 1.0), np.insert(f_int, 0, 1.0))
+                f_node = R.node_factors(f_int)
                 lo, hi = R.row_bounds(lim, f_node)
                 lbg[rows[f"{lim.name}@node"]] = lo[:, None]
                 ubg[rows[f"{lim.name}@node"]] = hi[:, None]
@@ -280,7 +280,7 @@ class JerkNLP:
         for lim in limits:
             if lim.order == 1:
                 f_int = factors.get(lim.name, ones)
-                f_node = np.minimum(np.append(f_int, 1.0), np.insert(f_int, 0, 1.0))
+                f_node = R.node_factors(f_int)
                 ub_b = np.minimum(ub_b, speed_b_max(nodes, lim, f_node))
         ub_b[[0, -1]] = 0.0
         inf = np.inf

@@ -65,9 +65,10 @@ def columns(limit: Limit, c: Coefficients, derivative: bool = False) -> np.ndarr
     co = limit.coefficients(c.derivative() if derivative else c)
     sh = shape(limit)
     n = len(c.s)
-    unit = limit.bound if sh.d > 1 else 1.0
-    return np.concatenate([np.broadcast_to(co[m], (n, sh.m, sh.d)).reshape(n, -1)
-                           for m in sh.monomials], axis=1) / unit
+    full = (n, sh.m, sh.d)
+    out = np.concatenate([(x if x.shape == full else np.broadcast_to(x, full)).reshape(n, -1)
+                          for x in (co[m] for m in sh.monomials)], axis=1)
+    return out / limit.bound if sh.d > 1 else out
 
 
 def value(sh: Shape, q, sd, sdd=0.0, sddd=0.0, slope=None, u=0.0):
@@ -101,6 +102,16 @@ def constraint_rows(sh: Shape, values):
     if sh.d == 1:
         return [values[j] for j in range(sh.m)]
     return [ca.sumsqr(values[j * sh.d: (j + 1) * sh.d]) for j in range(sh.m)]
+
+
+def node_factors(f_int: np.ndarray) -> np.ndarray:
+    """The factors on a limit's bound at the N+1 nodes from those on its N intervals (the
+    back-off): the smaller of a node's two intervals', an end node's own interval's and
+    1."""
+    out = np.empty(len(f_int) + 1)
+    np.minimum(f_int[1:], f_int[:-1], out=out[1:-1])
+    out[0], out[-1] = np.minimum(f_int[0], 1.0), np.minimum(1.0, f_int[-1])
+    return out
 
 
 def row_bounds(limit: Limit, factor):
