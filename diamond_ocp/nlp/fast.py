@@ -41,7 +41,7 @@ from .ipopt import Solution
 # Ipopt's defaults where the algorithm is Ipopt's (names as in its options)
 BOUND_PUSH = 1e-2        # initial point at least this far inside a bound (relative)
 BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
-# A cold start of the Mehrotra mode is pushed this far inside its bounds instead (its
+# A cold start of the convex method's NLP is pushed this far inside its bounds instead (its
 # MODES bound_push). The convex NLP's starting guess tapers b, c to 0 at the path
 # ends; at 1e-2 the objective's gradient there (~1/c²) makes the first dual infeasibility
 # ~30 (~1 at 1e-1) and the predictor-corrector then drives μ down to ~1e-5 while the cones'
@@ -101,8 +101,11 @@ SLACK_MOVE = 2.2e-16 ** 0.75  # Ipopt's slack_move: a gap kept at least this, re
 MODES = {
     "convex": {"mehrotra": True, "tol": 1e-11, "acceptable_tol": 1e-8,
                "bound_push": MEHROTRA_PUSH},
-    "convex_start": {"mehrotra": True, "tol": 1e-5, "acceptable_tol": 1e-4,
-                     "bound_push": MEHROTRA_PUSH},
+    # the jerk method's start keeps BOUND_PUSH: its loose solution lays out the jerk grid,
+    # and from MEHROTRA_PUSH's the jerk solves at N = 3200 took 48–90 iterations on the
+    # first five bench tasks (47–50 from BOUND_PUSH's), the jerk T 7e-9 from Ipopt's on one
+    # test task (7e-12)
+    "convex_start": {"mehrotra": True, "tol": 1e-5, "acceptable_tol": 1e-4},
     "jerk": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7, "mu_init": 1e-3,
              "bound_push": RESTART_PUSH, "restart_push": BOUND_PUSH},
     "jerk_fallback": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7,
