@@ -22,7 +22,7 @@ tangent, zero curvature at both ends):
 Erratum: the paper prints +1/ŝ₁² as the second entry of c for the second corner; with it
 x̂'(ŝ₁) = 2 instead of 0 (the curve would not end vertically). −1/ŝ₁² is what x̂'(ŝ₁) = 0
 requires. ŝ₁ is the arc length of the very curve whose coefficients depend on ŝ₁; the fixed
-point ŝ₁ = ∫₀^ŝ₁ |f'(ŝ; ŝ₁)| dŝ is solved to 1e-12 m.
+point ŝ₁ = ∫₀^ŝ₁ |f'(ŝ; ŝ₁)| dŝ is solved to 1e-12 relative (once per corner shape).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 from . import path_kernel
 from .config import PathSpec
 
-S1_TOL = 1e-12  # m, tolerance of the arc-length fixed point for ŝ₁
+S1_TOL = 1e-12  # tolerance of the arc-length fixed point of the unit corner (relative ŝ₁)
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(64)  # exact for |f'| to ~1e-16
 
 
@@ -112,7 +112,24 @@ def _arc_length(a: np.ndarray, b: np.ndarray, s1: float) -> float:
 
 @lru_cache(maxsize=64)
 def corner_s1(x1: float, y1: float, second: bool) -> float:
-    """Solve the fixed point ŝ₁ = arc length of the corner curve built with ŝ₁ (to 1e-12 m).
+    """Solve the fixed point ŝ₁ = arc length of the corner curve built with ŝ₁ (to 1e-12
+    relative).
+
+    The corners are one shape at any size: with (x̂₁, ŷ₁) scaled by λ, the curve of eq. 13–14
+    built with λŝ₁ is the curve built with ŝ₁ scaled by λ (a_j, b_j scale as λ^(1−j)), and
+    its length scales by λ. So ŝ₁ is solved once for the end point scaled to
+    max(|x̂₁|, |ŷ₁|) = 1 (_unit_corner_s1, kept for the process: the path's corners of
+    ±(c, c) are (1, ±1) at every size c) and scaled back.
+    """
+    r = max(abs(x1), abs(y1))
+    if r == 0.0:
+        raise ValueError("a corner needs an end point other than its start")
+    return r * _unit_corner_s1(x1 / r, y1 / r, second)
+
+
+@lru_cache(maxsize=64)
+def _unit_corner_s1(x1: float, y1: float, second: bool) -> float:
+    """corner_s1 for an end point with max(|x̂₁|, |ŷ₁|) = 1, to S1_TOL.
 
     h(ŝ₁) = length(ŝ₁) − ŝ₁ is found by bracketing from the chord (where h ≥ 0, as any curve
     is at least as long as its chord) and then bisection/secant steps.

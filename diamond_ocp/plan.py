@@ -123,6 +123,7 @@ def reset() -> None:
     generic_model.cache_clear()
     path.build_path.cache_clear()
     path.corner_s1.cache_clear()
+    path._unit_corner_s1.cache_clear()
 
 
 def solve(problem: Problem, method: str | None = None, N: int | None = None) -> Result:

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from diamond_ocp.path import S1_TOL, _arc_length, build_path, corner_polynomials, corner_s1
+from diamond_ocp.path import (S1_TOL, _arc_length, _unit_corner_s1, build_path,
+                              corner_polynomials, corner_s1)
 
 from .conftest import variants
 
@@ -148,3 +149,17 @@ def test_without_the_library_the_path_is_evaluated_in_numpy(battery, monkeypatch
     monkeypatch.setattr(path_kernel, "_function", lambda: None)
     assert np.array_equal(path.derivatives(s, 5), path._derivatives_numpy(s, 5, "right"))
     np.testing.assert_array_equal(path.derivatives(s, 5), c)
+
+
+@pytest.mark.parametrize("second", [False, True])
+@pytest.mark.parametrize("c", [0.004, 0.0125, 0.05, 0.3])
+def test_the_corners_fixed_point_scales_with_the_corner(second, c):
+    """corner_s1 scales the unit corner's ŝ₁ (the family is scale invariant): it agrees with
+    the fixed point solved at the corner's own size (to S1_TOL of each) and keeps the
+    arc-length property there."""
+    y1 = -c if second else c
+    s1 = corner_s1(c, y1, second)
+    direct = _unit_corner_s1.__wrapped__(c, y1, second)   # the solver at this size
+    assert abs(s1 - direct) <= 2 * S1_TOL * max(1.0, s1)
+    a, b = corner_polynomials(c, y1, s1, second)
+    assert abs(_arc_length(a, b, s1) - s1) <= 4 * S1_TOL * s1
