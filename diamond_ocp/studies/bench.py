@@ -136,8 +136,10 @@ def fixed_grid(problem: Problem) -> Problem:
 
 
 def forget_tasks() -> None:
-    """Empty the caches kept per task (paths, dense coefficients), keeping everything built
-    per robot and N: the next solve of any task is its first in this process."""
+    """Empty the caches kept per task (paths, the corners' fixed points per size, dense
+    coefficients), keeping everything built per robot and N and the unit corner's fixed
+    point (one per corner shape, path._unit_corner_s1): the next solve of any task is its
+    first in this process."""
     path_module.build_path.cache_clear()
     path_module.corner_s1.cache_clear()
     coefficients._fine.cache_clear()
