@@ -730,11 +730,12 @@ class _Run:
     def gap(self, v):
         return self.sgn * (v[self.idx] - self.bnd)
 
-    def evaluate(self):
-        """f, g, ∇f, Jacobians, Hessians, Jᵀy and the gaps at the current point (C)."""
+    def evaluate(self, hess: bool = True):
+        """f, g, ∇f, Jacobians, Hessians (unless hess=False), Jᵀy and the gaps at the
+        current point (C)."""
         a = self.a
         flag = self.C["ws_evaluate"](ctypes.byref(self.ws), a["v"].ctypes.data,
-                                     a["g"].ctypes.data, ctypes.byref(self._f), 1, 1)
+                                     a["g"].ctypes.data, ctypes.byref(self._f), 1, int(hess))
         if flag:
             raise _Failure(MSG_BLOCK.format(flag), a["v"][:self.n_x], -1)
         self.f = self._f.value
@@ -842,13 +843,14 @@ class _Run:
         if self.warm:
             return self.start_warm()
         a, kkt = self.a, self.kkt
-        _, g = self.fg(a["v"])
+        # g, J and ∇f at x (the slacks start at g; the least squares need J and ∇f only:
+        # no Hessian, and the gaps are evaluated again below with the slacks in place)
+        self.evaluate(hess=False)
         lo, hi = self.lo_s, self.hi_s
-        a["v"][self.n_x:] = np.where(kkt.ineq, self._push(g, lo, hi, np.isfinite(lo),
+        a["v"][self.n_x:] = np.where(kkt.ineq, self._push(a["g"], lo, hi, np.isfinite(lo),
                                                           np.isfinite(hi), self.push,
                                                           self.frac), 0.0)
         a["w"][:] = 1.0
-        self.evaluate()
         y = self.least_squares_multipliers()
         if y is not None and np.max(np.abs(y), initial=0.0) <= MULTIPLIER_INIT_MAX:
             a["y"][:] = y
