@@ -13,6 +13,7 @@ per sampling, ~0.4 ms each at N = 200 and at the 1801 points of the back-off che
 from __future__ import annotations
 
 import ctypes
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -28,22 +29,11 @@ _C = r"""
    z = κt² ~ 1e-3–0.5 on the test tasks) their Taylor polynomials of degree SERIES_DEG
    (truncation below 1/22! ~ 9e-22 there), Horner; above, libm's sinh, sin, cosh, cos
    (~10x the polynomial's cost). */
-#define SERIES_DEG 10
-static double SINHC_C[SERIES_DEG + 1], COSH_C[SERIES_DEG + 1];
-static int series_ready = 0;
-
-static void series_init(void)
-{
-    int k;
-    double f = 1.0;                      /* (2k)! then (2k+1)!, exact up to 22! */
-    for (k = 0; k <= SERIES_DEG; ++k) {
-        if (k > 0) f *= (double)(2 * k);
-        COSH_C[k] = 1.0 / f;
-        f *= (double)(2 * k + 1);
-        SINHC_C[k] = 1.0 / f;
-    }
-    series_ready = 1;
-}
+#define SERIES_DEG @DEG@
+/* 1/(2k)! and 1/(2k+1)!, k = 0 … SERIES_DEG, as exact hexadecimal literals (written by
+   profile_kernel.py: the correctly rounded reciprocals of the exact factorials) */
+static const double COSH_C[SERIES_DEG + 1] = {@COSH@};
+static const double SINHC_C[SERIES_DEG + 1] = {@SINHC@};
 
 /* the Taylor polynomial of degree 3 below |z| = 1e-3, 6 below 0.05, else SERIES_DEG: each
    truncated below 3e-17 of the sum (z⁴/8! at 1e-3 is the largest of those) */
@@ -95,7 +85,6 @@ long long lap_interval_time(long long n, const double* ds, const double* v0,
                             double* t_out, unsigned char* bad)
 {
     long long i, j, nbad = 0;
-    if (!series_ready) series_init();
     for (i = 0; i < n; ++i) {
         double d = ds[i], v = v0[i], a = a0[i], k = kappa[i], u, ud, t, e;
         e = v * v + 2 * a * d + k * (d * d);
@@ -125,7 +114,6 @@ void lap_sample(long long n, const double* t, long long N, const double* tn,
                 double* sddd_out)
 {
     long long i, lo = 0;
-    if (!series_ready) series_init();
     for (i = 0; i < n; ++i) {
         /* lo: the count of tn[j] <= t[i]; from the last one forward where the times
            increase (the usual case: a few steps), else by bisection */
@@ -172,6 +160,16 @@ void lap_sample(long long n, const double* t, long long N, const double* tn,
 OPT_FLAGS = ["-O2", "-fno-math-errno"]
 _P = ctypes.c_void_p
 _L = ctypes.c_longlong
+SERIES_DEG = 10   # the Taylor polynomials' largest degree (_C)
+
+
+def _literals(offset: int) -> str:
+    return ", ".join((1.0 / math.factorial(2 * k + offset)).hex()
+                     for k in range(SERIES_DEG + 1))
+
+
+_C = (_C.replace("@DEG@", str(SERIES_DEG)).replace("@COSH@", _literals(0))
+      .replace("@SINHC@", _literals(1)))
 
 
 @lru_cache(maxsize=1)
