@@ -488,6 +488,8 @@ class CompiledLibrary:
     the generated functions); its functions are reached with symbol().
     verbose: print one line to stderr when compiling.
     opt_flags: the optimisation flags of this library (default OPT_FLAGS).
+    warn: print the once-per-process warning where it is not compiled (False: a library
+    whose caller falls back to numpy and says nothing: the model's warning is the one).
 
     The file is <cache_dir>/<name>-<hash16>.so, hash16 the start of the SHA-256 of the C
     source, the compiler command and flags, the CasADi version and the platform. If it
@@ -504,7 +506,8 @@ class CompiledLibrary:
     """
 
     def __init__(self, name: str, functions: list[ca.Function], extra_c: str = "",
-                 verbose: bool = True, opt_flags: list[str] | None = None):
+                 verbose: bool = True, opt_flags: list[str] | None = None,
+                 warn: bool = True):
         if not _IDENT.match(name):
             raise ValueError(f"library name {name!r} is not a C identifier")
         self.name = name
@@ -531,7 +534,7 @@ class CompiledLibrary:
                 self.reason = f"code generation failed: {str(exc).strip()[:300]}"
             else:
                 self._load_or_compile(verbose)
-        if self._lib is None:
+        if self._lib is None and warn:
             _warn_fallback(name, self.reason or "unknown")
             self._columns = {k: ColumnFunction(f) for k, f in self.functions.items()}
         else:

@@ -36,6 +36,7 @@ import numpy as np
 from . import path_kernel
 from .config import PathSpec
 
+MAX_ORDERS = 6  # f and its first five s-derivatives: Segment.derivative_matrix's columns
 S1_TOL = 1e-12  # tolerance of the arc-length fixed point of the unit corner (relative ŝ₁)
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(64)  # exact for |f'| to ~1e-16
 
@@ -53,7 +54,7 @@ class Segment:
     def derivative_matrix(self) -> np.ndarray:
         """M (deg+1, 12) with (u^j)_j @ M = r and its first five u-derivatives
         (_derivative_matrix)."""
-        return _derivative_matrix(self.coeffs, 6)
+        return _derivative_matrix(self.coeffs, MAX_ORDERS)
 
     def eval(self, u: np.ndarray, order: int = 0) -> np.ndarray:
         """d^order r / du^order at u, shape (len(u), 2)."""
@@ -204,10 +205,14 @@ class Path:
         return np.clip(np.searchsorted(starts, s, side=side) - 1, 0, len(self.segments) - 1)
 
     def eval(self, s, order: int = 0, side: str = "right") -> np.ndarray:
-        """d^order f / ds^order at s (array, m), shape (len(s), 2); at a segment joint the
+        """d^order f / ds^order at s (array, m), shape s.shape + (2,); at a segment joint the
         derivative of the segment after it, or before it with side="left" (derivatives'
-        Horner scheme; Segment.eval sums the powers instead)."""
-        return self.derivatives(s, order + 1, side)[:, order]
+        Horner scheme; Segment.eval sums the powers instead). Zero from order 6 on (the
+        segments are at most quintic)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if order >= MAX_ORDERS:
+            return np.zeros(s.shape + (2,))
+        return self.derivatives(s.ravel(), order + 1, side)[:, order].reshape(s.shape + (2,))
 
     @cached_property
     def _tables(self) -> path_kernel.Tables:
@@ -215,8 +220,12 @@ class Path:
                                   [seg.derivative_matrix for seg in self.segments])
 
     def derivatives(self, s, orders: int = 4, side: str = "right") -> np.ndarray:
-        """f and its first orders − 1 s-derivatives at s: (len(s), orders, 2), orders ≤ 6;
-        in C where it is compiled (path_kernel.py, the same bits), else here."""
+        """f and its first orders − 1 s-derivatives at s (1-D): (len(s), orders, 2),
+        orders ≤ MAX_ORDERS; in C where it is compiled (path_kernel.py, the same bits), else
+        here."""
+        if not 1 <= orders <= MAX_ORDERS:
+            raise ValueError(f"orders = {orders}: 1 … {MAX_ORDERS} (f and its derivatives up "
+                             f"to the fifth; eval gives 0 beyond)")
         s = np.atleast_1d(np.asarray(s, dtype=float))
         if s.ndim == 1:
             out = self._tables.evaluate(s, orders * 2, side == "left")

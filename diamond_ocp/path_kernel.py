@@ -5,7 +5,7 @@ path.py keeps the same Horner scheme in numpy, segment by segment: it is the fal
 no C compiler works and the reference of the tests (tests/test_path.py holds the two to the
 same bits: the same operations in the same order, no contraction). numpy's loop costs ~2
 array operations per degree and segment plus the masks, ~0.1–0.25 ms per call at the few
-hundred to two thousand points a new task evaluates the path at; here ~10 µs.
+hundred to two thousand points a new task evaluates the path at; here ~15–50 µs.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ _L = ctypes.c_longlong
 
 @lru_cache(maxsize=1)
 def _function():
-    lib = CompiledLibrary("diamond_path", [], extra_c=_C, opt_flags=OPT_FLAGS)
+    lib = CompiledLibrary("diamond_path", [], extra_c=_C, opt_flags=OPT_FLAGS, warn=False)
     if not lib.compiled:
         return None
     f = lib.symbol("ppoly_eval")
@@ -76,7 +76,7 @@ class Tables:
         """(len(s), cols): the first cols columns of every point's row, or None without
         the library."""
         f = _function()
-        if f is None:
+        if f is None or cols > self.width:
             return None
         s = np.ascontiguousarray(s, dtype=float)
         out = np.empty((len(s), cols))

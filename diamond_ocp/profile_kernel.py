@@ -2,12 +2,18 @@
 u(t) = Δs) and the closed-form motion at sampled times, one element at a time.
 
 profile.py keeps the same formulas in numpy, vectorised: they are the fallback where no C
-compiler works and the reference of the tests (tests/test_profile.py holds the two within a
-few units in the last place: the C code takes libm's sinh, cosh, sin and cos, numpy may take
-its own SIMD ones, and each interval's Newton iteration stops when that interval has
-converged, not when all have). numpy's loops cost ~20 array operations per Newton step and
-per sampling, ~0.4 ms each at N = 200 and at the 1801 points of the back-off check; here
-~10 µs.
+compiler works and the reference of the tests (tests/test_profile.py). The two differ by a
+few units in the last place, on intervals integrated towards their faster end (as from_nodes
+does), because of three things:
+- the C code takes Taylor polynomials of sinh(√z)/√z and cosh(√z) below |z| = 1 and libm's
+  functions above, where numpy takes a three-term series below 1e-3 and its own functions;
+- each interval's Newton iteration stops when that interval has converged, not when all
+  have;
+- the rest is term by term the numpy formulas, in the same order.
+
+numpy's loops cost ~20 array operations per Newton step and per sampling: at N = 200 the
+interval times took ~0.26 ms and a sampling at the back-off check's 1801 points ~0.3 ms;
+here ~40 µs and ~60–100 µs.
 """
 
 from __future__ import annotations
@@ -20,8 +26,9 @@ import numpy as np
 
 from .compiled import CompiledLibrary, address
 
-# the formulas of profile._sinhc, _cosh, _linear_motion and _interval_time, term by term in
-# the same order (no contraction: compiled.py's flags)
+# the formulas of profile._linear_motion and _interval_time, term by term in the same order
+# (no contraction: compiled.py's flags); sinhc and cosh_r by their Taylor polynomials below
+# |z| = 1
 _C = r"""
 #include <math.h>
 
@@ -135,7 +142,7 @@ void lap_sample(long long n, const double* t, long long N, const double* tn,
         if (k > N - 1) k = N - 1;
         tau = ti - tn[k];
         if (tau < 0.0) tau = 0.0;
-        if (tau > dt[k]) tau = dt[k];
+        if (tau > dt[k] || isnan(dt[k])) tau = dt[k];   /* np.clip: NaN bound, NaN */
         forward = b[k] <= b[k + 1];
         double kap = kappa[k], ds = s[k + 1] - s[k];
         double tt = forward ? tau : dt[k] - tau;
@@ -174,7 +181,7 @@ _C = (_C.replace("@DEG@", str(SERIES_DEG)).replace("@COSH@", _literals(0))
 
 @lru_cache(maxsize=1)
 def _library():
-    return CompiledLibrary("diamond_profile", [], extra_c=_C, opt_flags=OPT_FLAGS)
+    return CompiledLibrary("diamond_profile", [], extra_c=_C, opt_flags=OPT_FLAGS, warn=False)
 
 
 @lru_cache(maxsize=1)
@@ -218,6 +225,8 @@ def sample(t, tn, s, b, a, dt, kappa):
     if C is None:
         return None
     t, tn, s, b, a, dt, kappa = (_f64(x) for x in (t, tn, s, b, a, dt, kappa))
+    if not (len(tn) == len(s) == len(b) == len(a) == len(dt) + 1 == len(kappa) + 1 >= 2):
+        return None   # not a profile's arrays: numpy's indexing says what is wrong
     n = len(t)
     out = [np.empty(n) for _ in range(4)]
     C["lap_sample"](n, address(t), len(dt), *(address(x) for x in (tn, s, b, a, dt, kappa)),

@@ -3,8 +3,14 @@
 import numpy as np
 import pytest
 
-from diamond_ocp.path import (S1_TOL, _arc_length, _unit_corner_s1, build_path,
-                              corner_polynomials, corner_s1)
+from diamond_ocp.path import (
+    S1_TOL,
+    _arc_length,
+    _unit_corner_s1,
+    build_path,
+    corner_polynomials,
+    corner_s1,
+)
 
 from .conftest import variants
 
@@ -117,10 +123,10 @@ def test_right_to_left_mirrors_x(battery):
 def test_the_c_evaluation_is_the_numpy_one_to_the_bit(battery, side):
     """path_kernel's Horner loop against Path._derivatives_numpy (the same operations in
     the same order): the same bits at random points, at the joints (either side), outside
-    [0, L] and at NaN; and Path.eval against each Segment's own power sums to rounding."""
+    [0, L] and at NaN."""
     from diamond_ocp import path_kernel
     if path_kernel._function() is None:
-        pytest.skip("no C compiler: the path is evaluated in numpy only")
+        pytest.skip("not compiled (no C compiler, or DIAMOND_OCP_NO_COMPILE)")
     for spec in (battery.path, variants(battery)["off_centre_big_corner"].path):
         path = build_path(spec)
         rng = np.random.default_rng(1)
@@ -130,19 +136,35 @@ def test_the_c_evaluation_is_the_numpy_one_to_the_bit(battery, side):
             c = path.derivatives(s, orders, side)
             n = path._derivatives_numpy(s, orders, side)
             assert np.array_equal(c, n, equal_nan=True), (orders, side)
-        inside = np.sort(rng.uniform(0, path.length, 500))
-        k = path.segment_index(inside, side)
-        for order in (0, 1, 2, 3):
-            by_segment = np.array([path.segments[j].eval(np.array([x - path.segments[j].s0]),
-                                                         order)[0]
-                                   for x, j in zip(inside, k)])
-            scale = np.max(np.abs(by_segment)) + 1
-            np.testing.assert_allclose(path.eval(inside, order, side), by_segment, rtol=0,
-                                       atol=1e-14 * scale)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_eval_is_each_segments_own_polynomial(battery, side):
+    """Path.eval (Horner, in C or numpy) against each Segment's own power sums, to rounding
+    (1e-14 of the largest value: a few ulp of terms of that size); zero from order 6 on (the
+    segments are at most quintic); any shape of s; more than six orders refused."""
+    path = build_path(variants(battery)["off_centre_big_corner"].path)
+    rng = np.random.default_rng(2)
+    inside = np.sort(rng.uniform(0, path.length, 500))
+    k = path.segment_index(inside, side)
+    for order in range(7):
+        by_segment = np.array([path.segments[j].eval(np.array([x - path.segments[j].s0]),
+                                                     order)[0]
+                               for x, j in zip(inside, k)])
+        scale = np.max(np.abs(by_segment)) + 1
+        np.testing.assert_allclose(path.eval(inside, order, side), by_segment, rtol=0,
+                                   atol=1e-14 * scale)
+    grid = inside[:12].reshape(3, 4)
+    assert path.eval(grid, 1).shape == (3, 4, 2)
+    np.testing.assert_array_equal(path.eval(grid, 1)[1], path.eval(grid[1], 1))
+    with pytest.raises(ValueError, match="orders = 7"):
+        path.derivatives(inside, 7)
 
 
 def test_without_the_library_the_path_is_evaluated_in_numpy(battery, monkeypatch):
     from diamond_ocp import path_kernel
+    if path_kernel._function() is None:
+        pytest.skip("not compiled: numpy against numpy")
     path = build_path(battery.replace(path={"place": [0.11, -0.72]}).path)
     s = np.linspace(0, path.length, 333)
     c = path.derivatives(s, 5)

@@ -9,7 +9,8 @@ from diamond_ocp.profile import (LinearAccelerationProfile, _interval_time,
                                  _interval_time_numpy, _project_accelerations, _solve_121)
 
 compiled = pytest.mark.skipif(profile_kernel.functions() is None,
-                              reason="no C compiler: the profile runs in numpy only")
+                              reason="not compiled (no C compiler, or DIAMOND_OCP_NO_COMPILE): "
+                                     "the profile runs in numpy only")
 
 
 def _T(n):
@@ -46,7 +47,7 @@ def test_projection_is_the_least_change_onto_the_links():
     np.testing.assert_allclose(p, expected, rtol=0, atol=1e-10)
 
 
-# κ t² spans 1e-10 … 3 over these: the series of both codes and (at -4e4, 1e6) the
+# |κ| t² spans ~1e-10 … 18 over these: the series of both codes and (at -4e4, 1e6) the
 # transcendental forms of profile_kernel's
 @pytest.mark.parametrize("kappa", [-4e4, -400.0, -1e-6, 0.0, 1e-6, 900.0, 1e6])
 def test_interval_time_against_the_closed_form(kappa):
@@ -64,7 +65,9 @@ def test_interval_time_against_the_closed_form(kappa):
         u = v0 * np.sin(r * t) / r + a0 * 2 * np.sin(r * t / 2) ** 2 / -kappa
     else:
         u = v0 * t + 0.5 * a0 * t**2
-    np.testing.assert_allclose(u, ds, rtol=1e-9)
+    # the Newton times meet u = Δs to a few ulp (measured ≤ 1.3e-15); the closed forms'
+    # own rounding is of that size too: 1e-13 leaves ~500 ulp and catches any wrong term
+    np.testing.assert_allclose(u, ds, rtol=1e-13)
 
 
 def test_profile_passes_through_its_nodes():
@@ -101,17 +104,22 @@ def _random_profile(seed, n=60):
 
 
 @compiled
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", range(12))
 def test_the_c_interval_times_are_numpys(seed):
-    """profile_kernel's Newton iteration against profile.py's: a few ulp apart (libm against
-    numpy's transcendental functions, per-interval against all-interval convergence), over
-    κt² from ~1e-9 to ~10 and starts at rest."""
+    """profile_kernel's Newton iteration against profile.py's: a few ulp apart (their
+    series and transcendental functions, per-interval against all-interval convergence),
+    over κt² from ~1e-9 to ~10 and starts at rest, on intervals as from_nodes integrates
+    them: towards the faster end (v1² = v0² + 2 a0 Δs + κ Δs² ≥ v0²). Towards a slower end
+    the time is ill-conditioned and the two can be ~40 ulp apart."""
     rng = np.random.default_rng(seed)
-    n = 400
+    n = 800
     ds = rng.uniform(1e-4, 5e-3, n)
     v0 = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0.0, 3.0, n))
     a0 = rng.uniform(1.0, 300.0, n) * np.where(v0 > 0, rng.choice([-1.0, 1.0], n), 1.0)
     kappa = rng.choice([-1.0, 1.0], n) * 10 ** rng.uniform(-4, 6.5, n)
+    keep = 2 * a0 * ds + kappa * ds**2 >= 0
+    ds, v0, a0, kappa = ds[keep], v0[keep], a0[keep], kappa[keep]
+    n = len(ds)
     with np.errstate(all="ignore"):
         t_c = _interval_time(ds, v0, a0, kappa)
         t_n = _interval_time_numpy(ds, v0, a0, kappa)
@@ -141,6 +149,7 @@ def test_the_c_sampling_is_numpys(seed):
         assert np.max(np.abs(x[ok] - y[ok])) <= 1e-13 * np.max(np.abs(y[ok]))
 
 
+@compiled
 def test_without_the_library_the_profile_is_the_same(monkeypatch):
     """Where profile_kernel is not compiled, the profile comes from profile.py's numpy
     code: the same interval times and samples to rounding."""

@@ -20,8 +20,8 @@ Two modes, as Ipopt's option sets (ipopt.OPTION_SETS) ask:
   the filter's ∇f·dx through numpy's BLAS ddot, kernel.blas_dot, and in Python without it).
 There is no restoration phase: where the line search fails (or a NaN appears) in the
 line-search mode, the solve is restarted once from the same start pushed otherwise inside
-its bounds (the mode's bound_push first, then its restart_push: RESTART_PUSH); where that
-fails too, or the iteration limit is reached, the solve reports failure and the caller
+its bounds (the mode's bound_push first, then its restart_push: MODES, LOW_PUSH); where
+that fails too, or the iteration limit is reached, the solve reports failure and the caller
 falls back to Ipopt.
 """
 
@@ -53,16 +53,15 @@ BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
 MEHROTRA_PUSH = 1e-1
 # How far a cold solve pushes its start inside the bounds (bound_push = bound_frac): the
 # mode's "bound_push" (default BOUND_PUSH); where a line-search run fails it is restarted
-# once from the same start pushed by the mode's "restart_push" (default RESTART_PUSH). The jerk NLP's b = ṡ² near the path ends is ~1e-7–1e-4 (and c = ṡ
-# ~1e-4–1e-2) on the short ramp intervals; pushed to 1e-2 they break the kinematic links at
-# every node of the ramps (8 of b at N = 200, 139 at N = 3200), and at N = 3200 the
-# monotone barrier at μ = 1e-3 then drives b, c at a few nodes next to the ends onto their
-# bound (gaps 1e-7 down to 1e-12, bound multipliers 1e3–1e10, δ_w up to 1e5) until the line
-# search fails (a restoration phase would be needed): 2 of the first 5 new battery tasks
-# at N = 3200 (126 and 93 iterations with the restart). The jerk mode therefore pushes
-# only 1e-8 first (then 1e-2): the same 5 tasks 47–50 iterations, no restart, T the same
-# to 6e-12; N = 100 ~2 iterations fewer, N = 200–1600 within ±3 of the old counts.
-RESTART_PUSH = 1e-8
+# once from the same start pushed by the mode's "restart_push" (default LOW_PUSH). The jerk
+# NLP's b = ṡ² near the path ends is ~1e-7–1e-4 (and c = ṡ ~1e-4–1e-2) on the short ramp
+# intervals; pushed to 1e-2 they break the kinematic links at every node of the ramps, and
+# at N = 3200 the monotone barrier then drives b, c at a few nodes next to the ends onto
+# their bound until the line search fails (a restoration phase would be needed). So the
+# jerk mode pushes LOW_PUSH first and BOUND_PUSH on the restart (jerk_fallback the other
+# way round): at N = 3200, 47–50 iterations and no restart on the first five bench tasks,
+# where two of five failed their first run before.
+LOW_PUSH = 1e-8
 # A warm start (data.x0 is a solution of the same task, on this grid or moved onto it) is
 # pushed only WARM_PUSH inside the bounds, its bound multipliers are μ / gap with μ =
 # WARM_MU (Mehrotra) or WARM_MU_BARRIER (line search, also the barrier parameter it starts
@@ -107,7 +106,7 @@ MODES = {
     # test task (7e-12)
     "convex_start": {"mehrotra": True, "tol": 1e-5, "acceptable_tol": 1e-4},
     "jerk": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7, "mu_init": 1e-3,
-             "bound_push": RESTART_PUSH, "restart_push": BOUND_PUSH},
+             "bound_push": LOW_PUSH, "restart_push": BOUND_PUSH},
     "jerk_fallback": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7,
                       "mu_init": 1e-1},
 }
@@ -472,9 +471,10 @@ class FastSolver:
                                                           observer, mode.get("bound_push"))
         if status == Status.FAILED and not mode["mehrotra"] and iters < max_iter:
             # the line-search mode's failures: once more from the start, pushed by the
-            # mode's restart_push (RESTART_PUSH) inside the bounds, with the iterations left
+            # mode's restart_push (default LOW_PUSH) inside the bounds, with the iterations
+            # left
             iters = max(iters, 0)
-            push = mode.get("restart_push", RESTART_PUSH)
+            push = mode.get("restart_push", LOW_PUSH)
             restart = {"first_message": message, "first_iterations": iters,
                        "bound_push": push}
             status, x, f, more, message, lam = self._run(
