@@ -57,7 +57,9 @@ class Segment:
         return _derivative_matrix(self.coeffs, MAX_ORDERS)
 
     def eval(self, u: np.ndarray, order: int = 0) -> np.ndarray:
-        """d^order r / du^order at u, shape (len(u), 2)."""
+        """d^order r / du^order at u, shape (len(u), 2), by power sums: not on the planning
+        path (Path.eval and derivatives take derivative_matrix's Horner scheme); kept as
+        the independent reference the tests hold Path.eval to."""
         u = np.asarray(u, dtype=float)
         out = np.zeros(u.shape + (2,))
         for j in range(order, len(self.coeffs)):
