@@ -137,7 +137,23 @@ def generic_model() -> GenericModel:
     F = (f, f_s, f_ss, f_sss) (8,): the path point and its first three s-derivatives
     [m, -, 1/m, 1/m^2]; the third-order terms are exact s-derivatives by forward-mode AD
     along the path (d/ds = Σ_k ∂/∂f^(k) · f^(k+1)).
+
+    The functions evaluated along every new path (conditioning, path_terms, path_terms_3,
+    compiled by evaluate.py) are built with common subexpressions merged (CasADi's "cse"):
+    the substitutions of r = f(s) into q, J, D and g, and the derivatives, repeat the
+    inverse kinematics and its derivatives otherwise. The merge is structural (the same
+    operations on the same operands, evaluated once), so the values are the same bits
+    (tests/test_model.py); path_terms 612 -> 342 instructions (148 -> 53 divisions, 4 -> 2
+    atan2 and acos), path_terms_3 2481 -> 906; compiled, the model at 1801 path points
+    630 -> 368 us and the third-order fields there 1140 -> 634 us (min of 300 calls).
     """
+    return _generic_model(cse=True)
+
+
+def _generic_model(cse: bool) -> GenericModel:
+    """generic_model's functions; cse: merge common subexpressions in the functions
+    evaluated along the path (False: as the expressions were written, for the tests)."""
+    opts = {"cse": cse}
     rb = _Symbols()
     m = MassModel.of(rb)
     r, v, a = ca.SX.sym("r", 2), ca.SX.sym("v", 2), ca.SX.sym("a", 2)
@@ -177,12 +193,12 @@ def generic_model() -> GenericModel:
         inverse_dynamics=ca.Function("inverse_dynamics", [r, v, a, th], [tau],
                                      ["r", "v", "a", "robot"], ["tau"]),
         conditioning=ca.Function("conditioning", [r, th], [_conditioning_expr(rb, r)],
-                                 ["r", "robot"], ["measures"]),
+                                 ["r", "robot"], ["measures"], opts),
         path_terms=ca.Function("path_terms", [F, th], [q_f, q_s, q_ss, a2, a1, a0],
-                               ["F", "robot"], ["q", "q_s", "q_ss", "a2", "a1", "a0"]),
+                               ["F", "robot"], ["q", "q_s", "q_ss", "a2", "a1", "a0"], opts),
         path_terms_3=ca.Function("path_terms_3", [F, th],
                                  [d_ds(q_ss), d_ds(a2), d_ds(a1), d_ds(a0)],
-                                 ["F", "robot"], ["q_sss", "a2_s", "a1_s", "a0_s"]),
+                                 ["F", "robot"], ["q_sss", "a2_s", "a1_s", "a0_s"], opts),
     )
 
 

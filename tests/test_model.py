@@ -141,3 +141,30 @@ def test_path_terms_match_model_and_finite_differences(battery):
                 ref = np.asarray(dyn.model.inverse_dynamics(
                     c.f[k], c.f_s[k] * sd, c.f_s[k] * sdd + c.f_ss[k] * sd**2)).ravel()
                 np.testing.assert_allclose(tau[k], ref, atol=1e-10, err_msg=name)
+
+
+def test_merged_subexpressions_keep_the_models_bits(battery, model):
+    """The model functions evaluated along the path are built with common subexpressions
+    merged (model.generic_model); the merge must not change a value: the same bits as the
+    expressions as written, in CasADi's virtual machine and compiled (evaluate.py), at
+    reachable points with random path derivatives, for three robots."""
+    from diamond_ocp.evaluate import model_functions
+    from diamond_ocp.model import _generic_model, generic_model, robot_vector
+
+    merged, written = generic_model(), _generic_model(cse=False)
+    assert merged.path_terms.n_instructions() < 0.7 * written.path_terms.n_instructions()
+    compiled = model_functions()
+    r = workspace_points(model, 200)
+    F = np.concatenate([r, RNG.standard_normal((len(r), 6))], axis=1)
+    for problem in list(variants(battery).values())[:3]:
+        th = robot_vector(problem.robot)
+        for name, x in (("conditioning", r), ("path_terms", F), ("path_terms_3", F)):
+            ref = getattr(written, name).map(len(x))(x.T, np.tile(th[:, None], len(x)))
+            vm = getattr(merged, name).map(len(x))(x.T, np.tile(th[:, None], len(x)))
+            ref, vm = ([np.asarray(o) for o in (v if isinstance(v, (list, tuple)) else [v])]
+                       for v in (ref, vm))
+            got = getattr(compiled, name)(np.ascontiguousarray(x), th)
+            got = got if isinstance(got, (list, tuple)) else [got]
+            for k, (a, b) in enumerate(zip(ref, vm)):
+                assert np.array_equal(a, b), (name, k)
+                assert np.array_equal(np.asarray(got[k]).T.reshape(a.shape), a), (name, k)
