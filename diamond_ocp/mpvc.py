@@ -180,6 +180,26 @@ class AccelerationRows:
         return np.where(good, top, np.where(ok, lo_b, 0.0))
 
 
+def reachable_b(rows: AccelerationRows, grid: np.ndarray, b_cap: np.ndarray,
+                passes: int = 2) -> np.ndarray:
+    """An approximation of the fastest rest-to-rest b = ṡ² at the grid nodes (n,) under the
+    curve b_cap (the MPVC in b, 0 at both ends): the phase plane's forward integration with
+    the largest s̈ and backward with the smallest, discretised (b_{k+1} = b_k + 2 Δs_k s̈_k,
+    s̈ held on each interval), each pass in closed form: with the s̈ bounds taken at the last
+    pass's b (0 in the first), b_k = min_{j≤k}(cap_j − S_j) + S_k for the running sum S of
+    the increments (forward; backward alike). ``rows`` at the grid nodes. Not an optimum (the
+    s̈ bounds lag a pass), but a start near it: what the convex planner starts from."""
+    ds2 = 2 * np.diff(grid)
+    b = np.zeros(len(grid))
+    for _ in range(passes):
+        lo, hi = rows.interval(b)
+        up = np.concatenate([[0.0], np.cumsum(ds2 * np.maximum(hi[:-1], 0.0))])
+        forward = np.minimum.accumulate(b_cap - up) + up
+        down = np.concatenate([[0.0], np.cumsum((ds2 * -np.minimum(lo[1:], 0.0))[::-1])])[::-1]
+        b = np.maximum(np.minimum.accumulate((forward - down)[::-1])[::-1] + down, 0.0)
+    return b
+
+
 def speed_b_max(c: Coefficients, limit, scale=1.0) -> np.ndarray:
     """Largest b admissible for one speed-level limit ‖g_j‖ ṡ ≤ B (eq. 11), [m²/s²], (n,)."""
     g = limit.coefficients(c)["sd"]                    # (n, m, d)

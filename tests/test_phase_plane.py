@@ -6,7 +6,7 @@ import pytest
 
 from diamond_ocp.coefficients import Coefficients
 from diamond_ocp.limits import JointSpeed, Torque
-from diamond_ocp.mpvc import AccelerationRows, speed_b_max
+from diamond_ocp.mpvc import AccelerationRows, reachable_b, speed_b_max
 from diamond_ocp.plan import solve
 from diamond_ocp.result import LIMIT_TOL
 from diamond_ocp.planners.convex import solve_convex
@@ -122,3 +122,56 @@ def test_jerk_limited_phase_plane(jerk_cases):
         assert abs(d["sdd"][0]) < 1e-9 and abs(d["sdd"][-1]) < 1e-9
         assert abs(d["sd"][0]) < 1e-9 and abs(d["sd"][-1]) < 1e-9
         np.testing.assert_allclose([d["x"][-1], d["y"][-1]], problem.path.place, atol=1e-9)
+
+
+def _scalar_rows(alpha, beta, gamma, bound):
+    n = alpha.shape[0]
+    return AccelerationRows(alpha, beta, gamma, bound, np.zeros((n, 0, 1)),
+                            np.zeros((n, 0, 1)), np.zeros((n, 0, 1)), np.zeros(0))
+
+
+def test_reachable_b_under_constant_bounds_is_the_triangle():
+    """|s̈| ≤ A everywhere and no velocity curve: the forward-backward profile is the
+    bang-bang one, b = 2 A min(s, L - s), on any grid (here a random one)."""
+    rng = np.random.default_rng(3)
+    grid = np.concatenate([[0.0], np.sort(rng.uniform(0, 1.3, 57)), [1.3]])
+    n, A = len(grid), 7.0
+    rows = _scalar_rows(np.ones((n, 1)), np.zeros((n, 1)), np.zeros((n, 1)), np.array([A]))
+    cap = np.full(n, 1e6)
+    cap[[0, -1]] = 0.0
+    b = reachable_b(rows, grid, cap)
+    np.testing.assert_allclose(b, 2 * A * np.minimum(grid, 1.3 - grid), rtol=1e-13,
+                               atol=1e-13)
+
+
+def test_reachable_b_is_the_sequential_forward_backward_pass():
+    """The closed form of each pass (running minima of cap - S) equals the recursion
+    b_k+1 = min(cap_k+1, b_k + 2 Δs_k max(s̈_max,k, 0)) forward and its mirror backward,
+    with the s̈ bounds of the last pass's b: torque-like rows with velocity terms, a
+    velocity curve that binds in the middle, two and three passes."""
+    rng = np.random.default_rng(5)
+    n = 81
+    grid = np.cumsum(np.concatenate([[0.0], rng.uniform(0.5, 1.5, n - 1)])) / n
+    alpha = rng.uniform(0.5, 2.0, (n, 2))
+    beta = rng.uniform(-1.0, 1.0, (n, 2))
+    gamma = rng.uniform(-0.3, 0.3, (n, 2))
+    rows = _scalar_rows(alpha, beta, gamma, np.array([10.0, 8.0]))
+    cap = 2.0 + np.cos(6 * grid)
+    cap[[0, -1]] = 0.0
+    ds2 = 2 * np.diff(grid)
+    for passes in (2, 3):
+        ref = np.zeros(n)
+        for _ in range(passes):
+            lo, hi = rows.interval(ref)
+            fw = np.zeros(n)
+            for k in range(n - 1):
+                fw[k + 1] = min(cap[k + 1], fw[k] + ds2[k] * max(hi[k], 0.0))
+            bw = fw.copy()
+            for k in range(n - 1, 0, -1):
+                bw[k - 1] = min(bw[k - 1], bw[k] - ds2[k - 1] * min(lo[k], 0.0))
+            ref = np.maximum(bw, 0.0)
+        b = reachable_b(rows, grid, cap, passes)
+        np.testing.assert_allclose(b, ref, rtol=1e-12, atol=1e-14)
+        # (cap - S) + S rounds: the curve holds to the last bits
+        assert np.all(b <= cap * (1 + 1e-13)) and b[0] == b[-1] == 0.0
+        assert np.any(np.isclose(b[20:60], cap[20:60], rtol=1e-13))   # the curve binds

@@ -49,7 +49,9 @@ BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
 # Measured on the nine distinct test tasks, N = 200 (tests/conftest.py kinds): 265 → 210
 # iterations (off_centre_big_corner 46 → 24, unequal_heights 39 → 26, arm_through_pi
 # 38 → 24, none more than before), T the same to 1e-11; 207–213 for any push in 0.05–0.5,
-# 437 at 1e-3; N = 400: 288 → 250, N = 1000: 314 → 281.
+# 437 at 1e-3; N = 400: 288 → 250, N = 1000: 314 → 281. (Measured with the guess before
+# the forward-backward one, planners/convex.START_SCALE; from that one the push matters
+# less: 185–198 iterations on the ten test task kinds at N = 200 for 1e-2–3e-1.)
 MEHROTRA_PUSH = 1e-1
 # How far a cold solve pushes its start inside the bounds (bound_push = bound_frac): the
 # mode's "bound_push" (default BOUND_PUSH); where a line-search run fails it is restarted

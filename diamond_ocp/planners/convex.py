@@ -23,7 +23,7 @@ import numpy as np
 
 from ..coefficients import BASE_FIELDS, Coefficients, PathDynamics, make_grid
 from ..limits import active_limits, check_profile
-from ..mpvc import check_static, mpvc
+from ..mpvc import AccelerationRows, check_static, mpvc, reachable_b
 from ..nlp import rows
 from ..nlp.convex import guess_from_nodes
 from ..nlp.solvers import Solvers
@@ -43,14 +43,25 @@ def convex_limits(problem):
     return tuple(lim for lim in active_limits(problem.limits) if lim.order <= 2)
 
 
-def initial_b(dyn, grid: np.ndarray, limits, nodes=None, sd_max=None) -> np.ndarray:
-    """A cheap starting guess: a fraction of the MPVC, tapered to 0 at both ends (nodes:
-    the coefficients at the grid, or sd_max: the MPVC there, when already evaluated)."""
-    if sd_max is None:
-        sd_max = mpvc(dyn.at(grid) if nodes is None else nodes, limits).sd_max
-    b = np.minimum(sd_max**2, 1e3)
-    taper = np.sin(np.pi * grid / grid[-1]) ** 2
-    return (0.25 * np.min(b[1:-1]) + 1e-3) * taper
+# The starting guess is START_SCALE times the forward-backward profile under the MPVC
+# (mpvc.reachable_b, START_PASSES passes): near the optimum, but inside every limit. Measured
+# on the ten test task kinds (tests/conftest.py), Mehrotra iterations of the cold convex
+# solve against the guess before (a quarter of the MPVC's minimum, tapered to 0 at the ends
+# by sin²): N = 200 234 -> 186, N = 400 247 -> 196, N = 1000 279 -> 223; the jerk method's
+# convex start (tol 1e-5) at N = 200 231 -> 113, at N = 1000 225 -> 127 (its jerk solves
+# 428 -> 435 iterations there, one task 36 -> 46); T the same to 1e-11. Scale 0.9 made the
+# jerk starts slower than before (260), 0.6-0.8 and 2 or 3 passes were alike (183-205).
+START_SCALE = 0.8
+START_PASSES = 2
+
+
+def initial_b(grid: np.ndarray, nodes, limits, sd_max: np.ndarray) -> np.ndarray:
+    """The starting guess of b at the grid nodes (START_SCALE, above): nodes, the
+    coefficients at the grid; sd_max, the MPVC there."""
+    cap = np.minimum(sd_max**2, 1e6)   # a path stretch without any limit: ṡ ≤ 1000 m/s
+    cap[[0, -1]] = 0.0                 # rest to rest
+    b = reachable_b(AccelerationRows.of(nodes, limits), grid, cap, START_PASSES)
+    return START_SCALE * b
 
 
 def _every_other(c, start: int):
@@ -139,7 +150,7 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
     if moved is not None:
         guess, warm = moved, WarmPoint(nlp.nlp, grid, moved)
     else:
-        b0 = initial_b(dyn, grid, limits, sd_max=m.sd_max[0::2])
+        b0 = initial_b(grid, nodes, limits, m.sd_max[0::2])
         guess, warm = guess_from_nodes(grid, b0), None
     option_set = "convex" if backoff or warm is not None else "convex_start"
     factors: dict = {}
