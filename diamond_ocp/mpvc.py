@@ -191,8 +191,21 @@ def reachable_b(rows: AccelerationRows, grid: np.ndarray, b_cap: np.ndarray,
     s̈ bounds lag a pass), but a start near it: what the convex planner starts from."""
     ds2 = 2 * np.diff(grid)
     b = np.zeros(len(grid))
+    if rows.u.shape[1]:
+        bounds = rows.interval
+    else:   # scalar rows only: AccelerationRows.interval's bounds in fewer operations (a
+        # zero-inertia row bounds no s̈; that it may bound b is the MPVC's, in b_cap)
+        pos = rows.alpha > A2_ZERO
+        alpha = np.where(pos, rows.alpha, 1.0)
+
+        def bounds(b):
+            r = rows.beta * b[:, None] + rows.gamma
+            return (np.max(np.where(pos, (-rows.bound - r) / alpha, -np.inf), axis=1,
+                           initial=-np.inf),
+                    np.min(np.where(pos, (rows.bound - r) / alpha, np.inf), axis=1,
+                           initial=np.inf))
     for _ in range(passes):
-        lo, hi = rows.interval(b)
+        lo, hi = bounds(b)
         up = np.concatenate([[0.0], np.cumsum(ds2 * np.maximum(hi[:-1], 0.0))])
         forward = np.minimum.accumulate(b_cap - up) + up
         down = np.concatenate([[0.0], np.cumsum((ds2 * -np.minimum(lo[1:], 0.0))[::-1])])[::-1]
