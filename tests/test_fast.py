@@ -349,3 +349,32 @@ def test_the_c_least_squares_multipliers_are_numpys(battery, monkeypatch):
         assert (yc is None) == (yn is None)
         if yc is not None:
             np.testing.assert_array_equal(yc, yn)
+
+
+def test_the_c_scaling_is_the_python_one(battery, monkeypatch):
+    """A run scales its NLP (Ipopt's gradient-based scaling) from ∇f and the Jacobian
+    evaluated in C (_Run._scale); _Eval.set_scaling evaluates them in Python: the same d_f
+    and d_g to the bit on the convex, convex-start and jerk NLPs of three tasks, with rows
+    and f scaled: the tasks' gradients stay below SCALING_GRADIENT (no scaling at all), so
+    it is lowered here to 0.05 to make both scale most rows (and f, on the jerk NLPs)."""
+    monkeypatch.setattr(F, "SCALING_GRADIENT", 0.05)
+    seen = []
+    real = F._Run._scale
+
+    def spy(self, ev):
+        real(self, ev)
+        ref = F._Eval(ev.blocks, ev._p, ev.band)
+        ref.set_scaling(self.a["v"][:self.n_x].copy())
+        seen.append((ev.d_f, ev.d_g.copy(), ref.d_f, ref.d_g))
+
+    monkeypatch.setattr(F._Run, "_scale", spy)
+    for name in ("battery", "heavy_payload_weak_motor", "arm_through_pi"):
+        p = fixed(variants(battery)[name])
+        for method in ("convex", "jerk"):
+            Planner(p, cache=0).solve(p, method)
+    assert len(seen) >= 9
+    assert all(np.mean(d_g < 1) > 0.5 for _, d_g, _, _ in seen)
+    assert any(d_f < 1 for d_f, _, _, _ in seen)
+    for d_f, d_g, ref_f, ref_g in seen:
+        assert d_f == ref_f
+        np.testing.assert_array_equal(d_g, ref_g)

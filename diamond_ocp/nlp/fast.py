@@ -305,6 +305,7 @@ class _Eval:
 
     def __init__(self, blocks: _Blocks, p: np.ndarray, band):
         self.blocks, self.band = blocks, band
+        self._p = p
         nlp = blocks.nlp
         self.n_x, self.n_g = nlp.n_x, nlp.n_g
         self.q = [np.ascontiguousarray(p[it["param"]]) for it in blocks.items]
@@ -316,8 +317,15 @@ class _Eval:
         self._dJ = [d_g[it["J_row"]] for it in self.blocks.items]
 
     def set_scaling(self, x):
-        """Scale f and every row of g from their gradients at x."""
+        """Scale f and every row of g from their gradients at x (evaluated here; _Run
+        evaluates them in C and calls scale_from)."""
+        self.set_scale(1.0, np.ones(self.n_g))
         _, _, grad, jac, _ = self.all(x, None)
+        self.scale_from(grad, jac)
+
+    def scale_from(self, grad, jac):
+        """Scale f and every row of g from their unscaled gradient ∇f and Jacobian values
+        per block (n, nnz)."""
         gmax = float(np.max(np.abs(grad), initial=0.0))
         d_f = min(1.0, SCALING_GRADIENT / gmax) if gmax > 0 else 1.0
         rmax = np.zeros(self.n_g)
@@ -627,6 +635,7 @@ class _Frame:
         self._keep = K.fill(self.ws, arrays, self.blocks, sizes, PIVOT_REL, REFINE_STEPS,
                             REFINE_TOL, SLACK_MOVE)
         self.ls = None   # the line-search C loop's scratch (_iterate_c_ls), made on first use
+        self._ones = None   # set_data's unit scaling, made on first use
         self._scratch = [self.buf] + [blk[k] for blk in self.blocks
                                       for k in ("Drow", "zb", "rows", "lam", "gob", "fob")
                                       if blk[k] is not None]
@@ -644,16 +653,21 @@ class _Frame:
         for arr in self._scratch:
             arr.fill(0.0)
 
-    def set_data(self, ev) -> list:
-        """The workspace pointed at this run's parameters and scaling (ev); returns them
-        (keep them alive while the run lasts)."""
+    def set_data(self, ev, unscaled: bool = False) -> list:
+        """The workspace pointed at this run's parameters and scaling (ev), or with
+        unscaled=True at its parameters and no scaling (the frame's own arrays of ones);
+        returns them (keep them alive while the run lasts)."""
         keep = []
-        for b, (q, d_blk, dJ) in enumerate(zip(ev.q, ev._d_blk, ev._dJ)):
+        if unscaled and self._ones is None:
+            self._ones = [(np.ones(blk["row"].shape), np.ones(blk["J_row"].shape))
+                          for blk in self.blocks]
+        scales = self._ones if unscaled else zip(ev._d_blk, ev._dJ)
+        for b, (q, (d_blk, dJ)) in enumerate(zip(ev.q, scales)):
             for name, arr in (("q", q), ("d_blk", d_blk), ("dJ", dJ)):
                 arr = np.ascontiguousarray(arr, dtype=np.float64)
                 keep.append(arr)
                 getattr(self.ws, name)[b] = arr.ctypes.data
-        self.ws.d_f = ev.d_f
+        self.ws.d_f = 1.0 if unscaled else ev.d_f
         return keep
 
 
@@ -683,38 +697,52 @@ class _Run:
         x = self._push(np.asarray(data.x0, dtype=float).copy(), lx, ux,
                        np.isfinite(lx) & ~fixed, np.isfinite(ux) & ~fixed, push, frac)
         x[fixed] = lx[fixed]
-        ev.set_scaling(x)
-        d = ev.d_g
-        ls, us = data.lbg * d, data.ubg * d
-        terms = [(np.flatnonzero(np.isfinite(lx) & ~fixed), 1.0, lx),
-                 (np.flatnonzero(np.isfinite(ux) & ~fixed), -1.0, ux),
-                 (np.flatnonzero(kkt.ineq & np.isfinite(ls)), 1.0, ls),
-                 (np.flatnonzero(kkt.ineq & np.isfinite(us)), -1.0, us)]
+        # the bound terms (which bounds are finite does not depend on the scaling, d > 0)
+        terms = [(np.flatnonzero(np.isfinite(lx) & ~fixed), 1.0),
+                 (np.flatnonzero(np.isfinite(ux) & ~fixed), -1.0),
+                 (np.flatnonzero(kkt.ineq & np.isfinite(data.lbg)), 1.0),
+                 (np.flatnonzero(kkt.ineq & np.isfinite(data.ubg)), -1.0)]
         self.idx = np.concatenate([terms[0][0], terms[1][0], n_x + terms[2][0],
                                    n_x + terms[3][0]]).astype(np.int64)
         self.sgn = np.concatenate([np.full(len(t[0]), t[1]) for t in terms])
-        self.bnd = np.concatenate([t[2][t[0]] for t in terms])
         self.nv = n_x + n_g
         self.free = ~fixed
-        self.lo_s = np.where(kkt.ineq, ls, -np.inf)
-        self.hi_s = np.where(kkt.ineq, us, np.inf)
         # the arrays and the C workspace of this structure and bound pattern (a frame of the
         # solver's pool, zeroed: the same start as fresh arrays), with this run's numbers
         self.frame = solver.frame(kkt, ev, self.idx, self.sgn, fixed)
         fr = self.frame
         self.a, self.blocks, self.buf, self.ws = fr.a, fr.blocks, fr.buf, fr.ws
-        fr.bnd[:] = self.bnd
-        self.bnd = fr.bnd   # ws_update moves a bound whose gap is lost in its digits
-        self.a["b_eq"][:] = np.where(kkt.eq, ls, 0.0)
         self.a["v"][:n_x] = x
+        self._f = ctypes.c_double(0.0)
+        self._scale(ev)
+        d = ev.d_g
+        ls, us = data.lbg * d, data.ubg * d
+        bounds = (lx, ux, ls, us)
+        fr.bnd[:] = np.concatenate([bounds[i][t[0]] for i, t in enumerate(terms)])
+        self.bnd = fr.bnd   # ws_update moves a bound whose gap is lost in its digits
+        self.lo_s = np.where(kkt.ineq, ls, -np.inf)
+        self.hi_s = np.where(kkt.ineq, us, np.inf)
+        self.a["b_eq"][:] = np.where(kkt.eq, ls, 0.0)
         self.b_eq = self.a["b_eq"]
-        self._keep = fr.set_data(ev)
         self._neg = ctypes.c_longlong(0)
         self._ap, self._ad = ctypes.c_double(0.0), ctypes.c_double(0.0)
-        self._f = ctypes.c_double(0.0)
         self._err = np.zeros(5)
         self._accepted = None   # (μ, θ, φ) of the trial point the last step accepted
         self._g_trial = np.zeros(n_g)
+
+    def _scale(self, ev):
+        """Ipopt's gradient-based scaling (_Eval.scale_from) from ∇f and the Jacobian at
+        the start x (in v), evaluated in C without scaling; the workspace then points at
+        the scaled problem's numbers (the same bits as _Eval.set_scaling: the same block
+        functions, ∇f summed in the same order, the Jacobian times 1)."""
+        self._keep = self.frame.set_data(ev, unscaled=True)
+        a = self.a
+        flag = self.C["ws_evaluate"](ctypes.byref(self.ws), a["v"].ctypes.data,
+                                     a["g"].ctypes.data, ctypes.byref(self._f), 1, 0)
+        if flag:
+            raise _Failure(MSG_BLOCK.format(flag), a["v"][:self.n_x], -1)
+        ev.scale_from(a["grad"], [blk["J"] for blk in self.blocks])
+        self._keep = self.frame.set_data(ev)
 
     @staticmethod
     def _push(v, lo, hi, has_lo, has_hi, push=BOUND_PUSH, frac=BOUND_FRAC):
