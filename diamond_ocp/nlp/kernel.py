@@ -390,8 +390,29 @@ static double band_residual(long long n, long long m, const double* K, const dou
     }
 }
 
+/* the pair products of one block row with kk Jacobian nonzeros L[0..kk) (its pairs are
+   the triangle a <= b of L, in that order: fast._Blocks), into P: (d J_a) J_b, d J_a once
+   per a; with kk a compile-time constant (the cases of pair_products) the J values stay in
+   registers */
+static inline __attribute__((always_inline)) double* row_pairs(
+    const long long kk, double d, const double* restrict Jc, const long long* restrict L,
+    double* restrict P)
+{
+    long long a, b;
+    double jv[8];
+    _Pragma("GCC unroll 8") for (a = 0; a < kk; ++a) jv[a] = Jc[L[a]];
+    _Pragma("GCC unroll 8") for (a = 0; a < kk; ++a) {
+        double dp = d * jv[a];
+        _Pragma("GCC unroll 8") for (b = a; b < kk; ++b) *P++ = dp * jv[b];
+    }
+    return P;
+}
+
 /* ws_prepare's block part: Drow = D of each block row, and the pair products P[t] =
-   D[pr[t]] J[pp[t]] J[pq[t]], (D J_p) J_q formed once per run of the same row and p */
+   D[pr[t]] J[pp[t]] J[pq[t]], (D J_p) J_q formed once per run of the same row and p. The
+   runs of a block row are its triangle (fast._Blocks: the pairs (a, b), b >= a, of the
+   row's nonzeros L in order): kk runs of lengths kk, kk - 1, ..., 1, the first run's q
+   the row's L, done by row_pairs (the same products) */
 static inline __attribute__((always_inline)) void pair_products(WS* s, const double* D)
 {
     long long k, b, t, c;
@@ -405,17 +426,35 @@ static inline __attribute__((always_inline)) void pair_products(WS* s, const dou
         for (k = 0; k < nc * R; ++k) Drow[k] = D[row[k]];
         {
             const long long* restrict run_r = s->run_r[b];
-            const long long* restrict run_p = s->run_p[b];
             const long long* restrict run_n = s->run_n[b];
             long long u, nrun = s->nrun[b];
             for (c = 0; c < nc; ++c) {
                 const double* restrict Jc = J + c * nJ;
                 const double* restrict Dc = Drow + c * R;
                 double* restrict Pc = P + c * np_;
-                for (u = 0, t = 0; u < nrun; ++u) {
-                    double dp = Dc[run_r[u]] * Jc[run_p[u]];
-                    long long t1 = t + run_n[u];
-                    for (; t < t1; ++t) Pc[t] = dp * Jc[pq[t]];
+                for (u = 0, t = 0; u < nrun; u += run_n[u]) {
+                    long long kk = run_n[u];
+                    double d = Dc[run_r[u]];
+                    const long long* restrict L = pq + t;
+                    double* restrict Pt = Pc + t;
+                    switch (kk) {
+                    case 1: row_pairs(1, d, Jc, L, Pt); break;
+                    case 2: row_pairs(2, d, Jc, L, Pt); break;
+                    case 3: row_pairs(3, d, Jc, L, Pt); break;
+                    case 4: row_pairs(4, d, Jc, L, Pt); break;
+                    case 5: row_pairs(5, d, Jc, L, Pt); break;
+                    case 6: row_pairs(6, d, Jc, L, Pt); break;
+                    case 7: row_pairs(7, d, Jc, L, Pt); break;
+                    case 8: row_pairs(8, d, Jc, L, Pt); break;
+                    default: {
+                        long long a, e, j = 0;
+                        for (a = 0; a < kk; ++a) {
+                            double dp = d * Jc[L[a]];
+                            for (e = a; e < kk; ++e) Pt[j++] = dp * Jc[L[e]];
+                        }
+                    }
+                    }
+                    t += kk * (kk + 1) / 2;
                 }
             }
         }
@@ -1273,6 +1312,24 @@ def address(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
+def _check_triangles(r, p, q, start, run_n) -> None:
+    """pair_products (C) takes the runs of each block row as its triangle: kk runs of
+    lengths kk, kk - 1, ..., 1, the a-th with first nonzero L[a] and second ones L[a:],
+    L the first run's q (as fast._Blocks orders the pairs)."""
+    u = 0
+    while u < len(start):
+        kk = int(run_n[u])
+        t = int(start[u])
+        L = q[t:t + kk]
+        ok = u + kk <= len(start)
+        for a in range(kk if ok else 0):
+            t_a = int(start[u + a])
+            ok = ok and (run_n[u + a] == kk - a and r[t_a] == r[t]
+                         and p[t_a] == L[a] and np.array_equal(q[t_a:t_a + kk - a], L[a:]))
+        assert ok, "the pairs of a block row are not its triangle"
+        u += kk
+
+
 def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: float,
          refine: int, refine_tol: float, slack_move: float) -> list:
     """Point the struct at the arrays; returns the arrays it refers to (keep them alive)."""
@@ -1301,6 +1358,7 @@ def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: floa
         start = np.flatnonzero(np.r_[True, (r[1:] != r[:-1]) | (p[1:] != p[:-1])]) \
             if r.size else np.zeros(0, dtype=np.int64)
         run_n = np.diff(np.r_[start, r.size])
+        _check_triangles(r, p, np.asarray(blk["pq"]), start, run_n)
         for k, a in zip(_RUN_PTRS, (r[start], p[start], run_n)):
             getattr(ws, k)[b] = ptr(a, np.int64)
         ws.nrun[b] = len(start)
