@@ -268,23 +268,41 @@ long long ws_update(WS* s, double ap, double ay, double ad, double mu, double cl
         for (i = 0; i + 2 <= s->n_g; i += 2) V2(y + i) = V2(y + i) + ay * V2(dy + i);
         for (; i < s->n_g; ++i) y[i] += ay * dy[i];
     }
-    for (k = 0; k < s->nterm; ++k) {
-        double wk = s->w[k] + ad * s->dw[k];
-        double vk = s->v[s->idx[k]], bk = s->bnd[k];
-        double floor = s->slack_move * (fabs(bk) > 1.0 ? fabs(bk) : 1.0);
-        s->gap[k] = s->sgn[k] * (vk - bk);
-        /* a gap lost in the digits of its bound: the bound moves out a little (Ipopt's
-           slack_move), so that the gap stays positive */
-        if (s->gap[k] < floor) {
-            s->bnd[k] = vk - s->sgn[k] * floor;
-            s->gap[k] = s->sgn[k] * (vk - s->bnd[k]);
-            ++moved;
+    {   /* locals for the pointers: the stores would otherwise make the compiler reload the
+           struct's fields in every iteration (they might alias) */
+        const long long* restrict idx = s->idx;
+        const double* restrict sgn = s->sgn;
+        const double* restrict v = s->v;
+        const double* restrict dw = s->dw;
+        double* restrict w = s->w;
+        double* restrict gap = s->gap;
+        double* restrict bnd = s->bnd;
+        double slack_move = s->slack_move;
+        long long nterm = s->nterm;
+        v2d num = {mu, clip * mu};
+        for (k = 0; k < nterm; ++k) {
+            double wk = w[k] + ad * dw[k];
+            double vk = v[idx[k]], bk = bnd[k];
+            double floor = slack_move * (fabs(bk) > 1.0 ? fabs(bk) : 1.0);
+            double gk = sgn[k] * (vk - bk);
+            /* a gap lost in the digits of its bound: the bound moves out a little (Ipopt's
+               slack_move), so that the gap stays positive */
+            if (gk < floor) {
+                bnd[k] = vk - sgn[k] * floor;
+                gk = sgn[k] * (vk - bnd[k]);
+                ++moved;
+            }
+            gap[k] = gk;
+            if (clip > 0) {
+                /* lo = mu / (clip gk) and hi = clip mu / gk in the two lanes of one
+                   division (the divider, not the loop, set the pace) */
+                v2d den = {clip * gk, gk};
+                v2d q = num / den;
+                double lo = q[0], hi = q[1];
+                wk = wk < lo ? lo : (wk > hi ? hi : wk);
+            }
+            w[k] = wk;
         }
-        if (clip > 0) {
-            double lo = mu / (clip * s->gap[k]), hi = clip * mu / s->gap[k];
-            wk = wk < lo ? lo : (wk > hi ? hi : wk);
-        }
-        s->w[k] = wk;
     }
     return moved;
 }
@@ -499,7 +517,15 @@ int ws_prepare(WS* s, double delta_w, double delta_c, long long* neg)
     double* restrict tiny = s->tiny;
     /* reciprocals once: divisions are the costly operation of this code */
     memset(sig, 0, s->nv * sizeof(double));
-    for (k = 0; k < nterm; ++k) {
+    /* two terms at a time: their reciprocals in one division of two lanes (the divider
+       sets the pace), then the two additions in order */
+    for (k = 0; k + 2 <= nterm; k += 2) {
+        v2d inv = 1.0 / V2(gap + k);
+        V2(inv_gap + k) = inv;
+        sig[idx[k]] += wv[k] * inv[0];
+        sig[idx[k + 1]] += wv[k + 1] * inv[1];
+    }
+    for (; k < nterm; ++k) {
         inv_gap[k] = 1.0 / gap[k];
         sig[idx[k]] += wv[k] * inv_gap[k];
     }
