@@ -75,9 +75,10 @@ typedef struct {
        the same number of terms: grp holds (count, targets) per group (ngrp of them), tgt
        the targets, then the terms of each target one after the other. buf holds the H, J,
        P values of every block (J[b], H[b], P[b] point into it). */
-    const long long *kg_grp, *kg_tgt, *kg_src;          /* band entries: buf indices */
-    const long long *xg_grp, *xg_tgt, *xg_src, *xg_row;  /* unknowns: J entries, their rows */
-    const long long *rg_grp, *rg_tgt, *rg_src, *rg_col;  /* rows: J entries, their unknowns */
+    /* (the indices int32: half the bytes to read; the groups long long) */
+    const long long *kg_grp; const int *kg_tgt, *kg_src;           /* band entries: buf indices */
+    const long long *xg_grp; const int *xg_tgt, *xg_src, *xg_row;  /* unknowns: J entries, their rows */
+    const long long *rg_grp; const int *rg_tgt, *rg_src, *rg_col;  /* rows: J entries, their unknowns */
     const double *buf;
     double *P[NB];
     long long kg_ngrp, xg_ngrp, rg_ngrp;
@@ -116,8 +117,8 @@ typedef struct {
 /* out = J^T v (n_x) and out = J u (n_g) through the gather plans xg and rg: each
    target's terms in the order of the scatter-add they replace (fast._KKT.plans), from 0 */
 static inline __attribute__((always_inline)) void gather_dot(
-    const long long* grp, long long ngrp, const long long* restrict tgt,
-    const long long* restrict src, const long long* restrict idx,
+    const long long* grp, long long ngrp, const int* restrict tgt,
+    const int* restrict src, const int* restrict idx,
     const double* restrict buf, const double* restrict v, double* restrict out)
 {
     long long g, e, k;
@@ -485,9 +486,9 @@ static inline __attribute__((always_inline)) void pair_products(WS* s, const dou
 static inline __attribute__((always_inline)) void gather_K(WS* s, double* restrict K)
 {
     long long k;
-    const long long* restrict tgt = s->kg_tgt;
-    const long long* restrict src = s->kg_src;
-    const long long* spare = s->kg_src;   /* no second index array */
+    const int* restrict tgt = s->kg_tgt;
+    const int* restrict src = s->kg_src;
+    const int* spare = s->kg_src;   /* no second index array */
     const double* restrict buf = s->buf;
     long long g, e;
 #define K_SUM(N) { double a = 0.0; GATHER_UNROLL for (k = 0; k < (N); ++k) a += buf[src[k]]; \
@@ -645,9 +646,9 @@ static void direction(WS* s, int use_c, int mu_zero)
     for (i = 0; i < n_g; ++i)
         tg[i] = ineq[i] ? D[i] * (-c[i] + (y[i] + rb[n_x + i]) * inv_sig_s[i]) : 0.0;
     {
-        const long long* restrict tgt = s->xg_tgt;
-        const long long* restrict src = s->xg_src;
-        const long long* restrict xr = s->xg_row;
+        const int* restrict tgt = s->xg_tgt;
+        const int* restrict src = s->xg_src;
+        const int* restrict xr = s->xg_row;
         const double* restrict buf = s->buf;
         const double* restrict grad = s->grad;
         const double* restrict Jty = s->Jty;
@@ -1405,8 +1406,12 @@ def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: floa
         assert a.flags.c_contiguous and a.dtype == np.float64, k
         keep.append(a)
         setattr(ws, k, a.ctypes.data)
-    for k in _PLAN_FIELDS:
-        setattr(ws, k, ptr(arrays[k], np.int64))
+    for k in _PLAN_FIELDS:   # the indices as int32 (half the bytes to read), the groups int64
+        if k.endswith("_grp"):
+            setattr(ws, k, ptr(arrays[k], np.int64))
+        else:
+            assert arrays[k].size == 0 or int(np.max(arrays[k])) < 2 ** 31, k
+            setattr(ws, k, ptr(arrays[k], np.int32))
     for k in ("kg", "xg", "rg"):
         setattr(ws, k + "_ngrp", len(arrays[k + "_grp"]) // 2)
     buf = arrays["buf"]
