@@ -378,3 +378,48 @@ def test_the_c_scaling_is_the_python_one(battery, monkeypatch):
     for d_f, d_g, ref_f, ref_g in seen:
         assert d_f == ref_f
         np.testing.assert_array_equal(d_g, ref_g)
+
+
+def test_the_filters_barrier_function_is_the_sum_of_logs(battery, monkeypatch):
+    """ws_theta_phi: θ = ‖c‖₁ and φ = f − μ Σ log gap, the sum taken as the log of a
+    renormalised running product: against numpy's θ and f − μ np.sum(np.log(gap)) at the
+    jerk NLP's start (to 1e-13 relative: the two round differently, ~1e-14 seen), at gaps
+    spread over 1e-60..1e8 (no underflow of the product), and inf where a gap is not
+    positive."""
+    seen = []
+    real = F._Run.start
+
+    def spy(self):
+        real(self)
+        if self.mode is F.MODES["jerk"]:
+            seen.append(self)
+
+    monkeypatch.setattr(F._Run, "start", spy)
+    monkeypatch.setattr(F._Run, "c_loop", True)
+    p = fixed(battery)
+    Planner(p, cache=0).solve(p, "jerk")
+    run = seen[0]
+    a, mu, f = run.a, 1e-3, 0.37
+    v, g = a["v"].copy(), a["g"].copy()
+
+    def reference(v):
+        gap = run.sgn * (v[run.idx] - run.bnd)
+        theta = float(np.sum(np.abs(run.residual(v, g))))
+        return theta, (f - mu * float(np.sum(np.log(gap)))) if np.all(gap > 0) else np.inf
+
+    rng = np.random.default_rng(7)
+    spread = v.copy()
+    # bounds at 0 of unknowns with one bound (a tiny gap is representable there)
+    once = np.flatnonzero((np.bincount(run.idx)[run.idx] == 1) & (run.bnd == 0))
+    assert len(once) > 200
+    k = rng.choice(once, len(once) // 2, replace=False)
+    spread[run.idx[k]] = run.bnd[k] + run.sgn[k] * 10.0 ** rng.uniform(-60, 8, len(k))
+    for point in (v, spread):
+        theta, phi = run._theta_phi(point, g, f, mu)
+        ref_theta, ref_phi = reference(point)
+        assert np.isfinite(ref_phi)
+        assert theta == pytest.approx(ref_theta, rel=1e-13)
+        assert phi == pytest.approx(ref_phi, rel=1e-13)
+    bad = v.copy()
+    bad[run.idx[3]] = run.bnd[3] - run.sgn[3] * 1e-9   # a gap below zero
+    assert run._theta_phi(bad, g, f, mu)[1] == np.inf

@@ -244,10 +244,24 @@ void ws_theta_phi(WS* s, const double* v, const double* g, double f, double mu, 
         if (s->eq[i]) theta += fabs(g[i] - s->b_eq[i]);
         else if (s->ineq[i]) theta += fabs(g[i] - v[s->n_x + i]);
     }
-    for (k = 0; k < s->nterm; ++k) {
-        double gap = s->sgn[k] * (v[s->idx[k]] - s->bnd[k]);
-        if (!(gap > 0)) { bad = 1; break; }
-        logs += log(gap);
+    /* sum log gap as the log of their product: a running product renormalised by frexp
+       every 4 factors (so that gaps down to ~1e-75 cannot underflow it) and its binary
+       exponent summed, one log at the end instead of one per term (~20 ns each, ~4 % of a
+       jerk solve). Its rounding (~sqrt(nterm) ulp of the product, i.e. ~1e-14 in the sum)
+       is below the sum's own (~nterm ulp of its terms). */
+    {
+        double m = 1.0;
+        long long e_sum = 0;
+        int e;
+        for (k = 0; k < s->nterm; ++k) {
+            double gap = s->sgn[k] * (v[s->idx[k]] - s->bnd[k]);
+            if (!(gap > 0)) { bad = 1; break; }
+            m *= gap;
+            if ((k & 3) == 3) { m = frexp(m, &e); e_sum += e; }
+        }
+        m = frexp(m, &e);
+        e_sum += e;
+        logs = log(m) + (double)e_sum * 0x1.62e42fefa39efp-1;   /* ln 2 */
     }
     out[0] = theta;
     out[1] = bad ? INFINITY : f - mu * logs;
