@@ -57,11 +57,10 @@ static void band_solve_any(long long n, long long m, const double* A, double* b)
         for (k = k0; k < i; ++k) s -= Ai[i - k] * b[k];
         b[i] = s;
     }
-    for (i = 0; i < n; ++i) b[i] *= A[i * w];
     for (i = n - 1; i >= 0; --i) {
         long long k1 = i + m < n - 1 ? i + m : n - 1;
-        double s = b[i];
-        for (k = i + 1; k <= k1; ++k) s -= A[k * w + (k - i)] * b[k];
+        double s = b[i] * A[i * w];
+        for (k = k1; k > i; --k) s -= A[k * w + (k - i)] * b[k];
         b[i] = s;
     }
 }
@@ -70,7 +69,10 @@ static void band_solve_any(long long n, long long m, const double* A, double* b)
 /* The same arithmetic, in the same order, with the half bandwidth m a compile-time constant
    (the cases of band_ldl and band_solve): the loops of the rows away from the top unroll
    fully and wk stays in registers (N = 200 battery, m = 8, gcc -O2: LDLᵀ 25 -> 14 us, solve
-   14.5 -> 10.5 us, the same bits). */
+   14.5 -> 10.5 us, the same bits). Both passes of the solve subtract the newest unknown
+   last (b[i-1], b[i+1]): a row waits on the row before through one product and one
+   subtraction, not a chain of m (the backward pass reordered so: 12.7 -> 6.4 us at
+   n = 1003, m = 8); the scaling by 1/d_i is the start of the backward pass's row. */
 #define BAND_UNROLL _Pragma("GCC unroll 16")
 static inline __attribute__((always_inline)) int band_ldl_m(long long n, const long long m,
                                                             double* A, const double* tiny,
@@ -127,15 +129,14 @@ static inline __attribute__((always_inline)) void band_solve_m(long long n, cons
         BAND_UNROLL for (k = m; k >= 1; --k) s -= Ai[k] * b[i - k];
         b[i] = s;
     }
-    for (i = 0; i < n; ++i) b[i] *= A[i * w];
     for (i = n - 1; i >= n - m && i >= 0; --i) {
-        double s = b[i];
-        for (k = i + 1; k < n; ++k) s -= A[k * w + (k - i)] * b[k];
+        double s = b[i] * A[i * w];
+        for (k = n - 1; k > i; --k) s -= A[k * w + (k - i)] * b[k];
         b[i] = s;
     }
     for (; i >= 0; --i) {
-        double s = b[i];
-        BAND_UNROLL for (k = 1; k <= m; ++k) s -= A[(i + k) * w + k] * b[i + k];
+        double s = b[i] * A[i * w];
+        BAND_UNROLL for (k = m; k >= 1; --k) s -= A[(i + k) * w + k] * b[i + k];
         b[i] = s;
     }
 }
@@ -343,8 +344,8 @@ def _solve_numpy(A, b):
     for i in range(n):
         for k in range(max(0, i - m), i):
             b[i] -= A[i, i - k] * b[k]
-    b *= A[:, 0]
     for i in range(n - 1, -1, -1):
-        for k in range(i + 1, min(n - 1, i + m) + 1):
+        b[i] *= A[i, 0]
+        for k in range(min(n - 1, i + m), i, -1):
             b[i] -= A[k, k - i] * b[k]
     return b
