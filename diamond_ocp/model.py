@@ -110,12 +110,28 @@ def _conditioning_expr(rb, r):
         dist2 = dx * dx + dy * dy
         k = (dist2 + rb.l1**2 - rb.l2**2) / (2 * rb.l1)
         out.append(1 - k * k / dist2)  # sin² α, negative when out of reach
-    q = _ik_expr(rb, r)
-    for i, sigma in enumerate(SIGMA):
-        elbow = ca.vertcat(sigma * rb.e + rb.l1 * ca.cos(q[i]), rb.l1 * ca.sin(q[i]))
-        rods.append((r - elbow) / rb.l2)
+    for sigma in SIGMA:
+        rods.append((r - _elbow(rb, r, sigma)) / rb.l2)
     sin_rods = rods[0][0] * rods[1][1] - rods[0][1] * rods[1][0]
     return ca.vertcat(out[0], out[1], sin_rods)
+
+
+def _elbow(rb, r, sigma):
+    """The elbow B of chain σ at platform position r, without the angles: with d = r − (σ e,
+    0), ρ = |d|, θ = ψ − π/2 + σ α (_ik_expr), u(θ) = (sin(ψ + σα), −cos(ψ + σα)) where
+    sin ψ = d_x/ρ, cos ψ = −d_y/ρ, cos α = k/ρ, sin α = √(1 − cos²α): B = (σ e, 0) + l1 u(θ).
+    The workspace check evaluates it at ~2000 points per path (no atan2, acos, cos, sin:
+    ~4x cheaper); tests/test_model.py holds it to the angles' form."""
+    dx = r[0] - sigma * rb.e
+    dy = r[1]
+    dist2 = dx * dx + dy * dy
+    rho = ca.sqrt(dist2)
+    k = (dist2 + rb.l1**2 - rb.l2**2) / (2 * rb.l1)
+    s_psi, c_psi = dx / rho, -dy / rho
+    c_al = k / rho
+    s_al = ca.sqrt(1 - c_al * c_al)
+    u = ca.vertcat(s_psi * c_al + sigma * c_psi * s_al, -(c_psi * c_al - sigma * s_psi * s_al))
+    return ca.vertcat(sigma * rb.e, 0) + rb.l1 * u
 
 
 @dataclass(frozen=True)

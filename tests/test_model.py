@@ -168,3 +168,30 @@ def test_merged_subexpressions_keep_the_models_bits(battery, model):
             for k, (a, b) in enumerate(zip(ref, vm)):
                 assert np.array_equal(a, b), (name, k)
                 assert np.array_equal(np.asarray(got[k]).T.reshape(a.shape), a), (name, k)
+
+
+def test_the_workspace_checks_elbow_is_the_angles_one(battery, model):
+    """model._elbow (the elbow without atan2/acos/cos/sin, for the workspace check) equals
+    (σ e + l1 cos θ, l1 sin θ) with θ from the inverse kinematics, to 1e-13 m, and each
+    elbow lies at l1 from its base joint and l2 from the platform joint (three robots)."""
+    import casadi as ca
+
+    from diamond_ocp.model import _elbow, _ik_expr, _Symbols, robot_vector
+
+    rb = _Symbols()
+    r = ca.SX.sym("r", 2)
+    q = _ik_expr(rb, r)
+    both = ca.Function("elbows", [r, rb.vector],
+                       [ca.horzcat(*[_elbow(rb, r, s) for s in SIGMA]),
+                        ca.horzcat(*[ca.vertcat(s * rb.e + rb.l1 * ca.cos(q[i]),
+                                                rb.l1 * ca.sin(q[i]))
+                                     for i, s in enumerate(SIGMA)])])
+    for problem in list(variants(battery).values())[:3]:
+        rob = problem.robot
+        e = rob.e_base - rob.e_platform
+        for x in workspace_points(model, 50):
+            new, ref = (np.asarray(v) for v in both(x, robot_vector(rob)))
+            np.testing.assert_allclose(new, ref, rtol=0, atol=1e-13)
+            for i, s in enumerate(SIGMA):
+                assert np.hypot(*(new[:, i] - [s * e, 0])) == pytest.approx(rob.l1, abs=1e-12)
+                assert np.hypot(*(new[:, i] - x)) == pytest.approx(rob.l2, abs=1e-12)
