@@ -97,8 +97,9 @@ def test_the_c_loop_takes_the_python_loops_iterates(battery, monkeypatch, name, 
     for (opt, a), (_, b) in zip(in_c, in_py):
         assert a == b, (name, method, opt, a[:3], b[:3])
     assert counts_c == counts_py
-    if (name, method, grid) == ("battery", "jerk", "refined"):
-        # second-order corrections taken (also right_to_left, heavy_payload_weak_motor)
+    if (name, method) == ("velocity_bound", "jerk"):
+        # second-order corrections taken (the only task kind that takes one since the jerk
+        # mode's κ_ε and δ_w; test_the_c_line_search_loop_ends_as_the_python_loop provokes them)
         assert sum(c["n_soc_taken"] for c in counts_c) > 0
 
 
@@ -168,7 +169,8 @@ def _both_ls(monkeypatch, nlp, data, option_set, max_iter, **constants):
 def test_the_c_line_search_loop_ends_as_the_python_loop(battery, monkeypatch):
     """Each way out of the line-search loop and each path through its line search, on the
     jerk NLP (fixed grid), with fast.py's constants patched to provoke them: converged (the
-    jerk and jerk_fallback modes; second-order corrections tried, taken and rejected), the
+    jerk and jerk_fallback modes, the jerk mode with its μ_init lowered for a grid of more
+    than mu_init_intervals; second-order corrections tried, taken and rejected), the
     iteration limit (0, 7 and beyond convergence), the acceptable-level counter, the
     iteration limit with an acceptable iterate, the stalled best iterate, NaN in the
     functions, no inertia correction, the line search failing (ALPHA_MIN; a stricter filter)
@@ -181,7 +183,8 @@ def test_the_c_line_search_loop_ends_as_the_python_loop(battery, monkeypatch):
              "ls_loose": {"mehrotra": False, "tol": 0.0, "acceptable_tol": 1e-5,
                           "mu_init": 1e-3},
              "ls_stall": {"mehrotra": False, "tol": 0.0, "acceptable_tol": 1e2,
-                          "mu_init": 1e-3}}
+                          "mu_init": 1e-3},
+             "ls_scaled": {**F.MODES["jerk"], "mu_init_intervals": 50}}
     for k, v in modes.items():
         monkeypatch.setitem(F.MODES, k, v)
     nan = dataclasses.replace(data, p=np.full_like(data.p, np.nan))
@@ -190,6 +193,7 @@ def test_the_c_line_search_loop_ends_as_the_python_loop(battery, monkeypatch):
     for args, constants in [
             ((data, "jerk", 3000), {}), ((data, "jerk_fallback", 3000), {}),
             ((data, "jerk", 0), {}), ((data, "jerk", 7), {}), ((data, "ls_never", 60), {}),
+            ((data, "ls_scaled", 3000), {}),
             ((data, "ls_loose", 3000), {}), ((data, "ls_loose", 25), {}),
             ((data, "ls_stall", 300), {}), ((nan, "jerk", 3000), {}),
             ((data, "jerk", 3000), {"PIVOT_REL": 1.0}),

@@ -83,12 +83,17 @@ TAU_MIN = 0.99           # fraction to the boundary, max(TAU_MIN, 1 − μ) ...
 TAU_MAX = 0.995          # ... but no closer: gaps of slacks ~20 lose their digits below ~1e-14
 KAPPA_SIGMA = 1e10       # bound multipliers kept within [μ/(κ s), κ μ/s]
 KAPPA_EPS = 10.0         # barrier subproblem solved to κ_ε μ before μ decreases
+# ... but the jerk mode's barrier problems only to κ_ε = JERK_KAPPA_EPS (its MODES entry)
+JERK_KAPPA_EPS = 1e3
 KAPPA_MU, THETA_MU = 0.2, 1.5
 S_MAX = 100.0            # error scaling threshold
 GAMMA_THETA, GAMMA_PHI, DELTA, S_THETA, S_PHI, ETA_PHI = 1e-5, 1e-8, 1.0, 1.1, 2.3, 1e-4
 ALPHA_MIN = 1e-12        # smallest step of the line search before it gives up
 MAX_SOC, KAPPA_SOC = 4, 0.99  # second-order corrections per step, and the decrease they need
 DELTA_W_MIN, DELTA_W_FIRST, DELTA_W_MAX = 1e-20, 1e-4, 1e40
+# the jerk mode's first δ_w (its MODES entry); in the line-search modes every decrease of
+# μ forgets the last δ_w, so each barrier problem's first correction starts from here
+JERK_DELTA_W_FIRST = 1e-8
 DELTA_C = 1e-8           # dual regularisation where the matrix is singular
 # a pivot below this share of the largest entry of its row is taken as zero: the factors
 # of a nearly singular matrix (without pivoting) are worthless, so the matrix is
@@ -107,8 +112,22 @@ MODES = {
     # first five bench tasks (47–50 from BOUND_PUSH's), the jerk T 7e-9 from Ipopt's on one
     # test task (7e-12)
     "convex_start": {"mehrotra": True, "tol": 1e-5, "acceptable_tol": 1e-4},
+    # jerk: κ_ε JERK_KAPPA_EPS and the first δ_w JERK_DELTA_W_FIRST (each μ decrease forgets
+    # the last δ_w in the line-search modes). Near the optimum at N = 3200 the b pivots fall
+    # below PIVOT_REL and δ_w ~1e-7 is needed; δ_w from 1e-4 (or the last one of an earlier
+    # barrier problem, /3 per iteration) slowed the last barrier problem to 11–26
+    # iterations. First 16 bench tasks (new_tasks), jerk iterations, sum: N = 200
+    # 306 -> 244, N = 800 419 -> 326 (12 tasks), N = 3200 1100 -> 773 (one failure of both
+    # runs and Ipopt's 290 iterations, one restart left); N = 100 254 -> 264. κ_ε 100 / 300:
+    # 3200 336 / 384 (8 tasks, 314 at 1e3), 300 erratic (57–63 on three tasks).
+    # mu_init_intervals: mu_init × 200/N on grids of N > 200 intervals: the barrier's
+    # weight against T grows with the bound terms, and at μ 1e-3 the N = 3200 solves first
+    # slowed the trajectory down 2x (T 0.45 -> 1.0). N = 3200 (16 tasks) 773 -> 583 (the
+    # restart gone), 580 at 3e-5, 672 at 1e-4, 675 at 1e-5; N = 800 flat over
+    # 1e-3..2.5e-4 (330, 326), 355 at 1e-4; N = 200 1e-3 best (326; 366 at 3e-4, 416 at 3e-5)
     "jerk": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7, "mu_init": 1e-3,
-             "bound_push": LOW_PUSH, "restart_push": BOUND_PUSH},
+             "mu_init_intervals": 200, "bound_push": LOW_PUSH, "restart_push": BOUND_PUSH,
+             "kappa_eps": JERK_KAPPA_EPS, "delta_w_first": JERK_DELTA_W_FIRST},
     "jerk_fallback": {"mehrotra": False, "tol": 1e-11, "acceptable_tol": 1e-7,
                       "mu_init": 1e-1},
 }
@@ -688,6 +707,11 @@ class _Run:
         self.observer = observer
         self.push, self.frac = push, frac
         self.warm = warm
+        # the barrier parameter a line-search run starts with (mu_init, less on grids of more
+        # than mu_init_intervals intervals: MODES)
+        self.mu0 = WARM_MU_BARRIER if warm else mode.get("mu_init", 0.1)
+        if not warm and "mu_init_intervals" in mode and getattr(data, "grid", None) is not None:
+            self.mu0 *= min(1.0, mode["mu_init_intervals"] / max(len(data.grid) - 1, 1))
         self.band = solver.band
         self.C = K.library()
         n_x, n_g = ev.n_x, ev.n_g
@@ -826,7 +850,8 @@ class _Run:
         if status == 0 and neg == self.kkt.n_eq:
             return
         first = state["dw_last"] == 0.0
-        dw = DELTA_W_FIRST if first else max(DELTA_W_MIN, state["dw_last"] / 3)
+        dw = (self.mode.get("delta_w_first", DELTA_W_FIRST) if first
+              else max(DELTA_W_MIN, state["dw_last"] / 3))
         while dw <= DELTA_W_MAX:
             status, neg = self.factor(dw, delta_c)
             if status > 0 and delta_c == 0.0:
@@ -972,7 +997,8 @@ class _Run:
         a, mode = self.a, self.mode
         tol, acc_tol = mode["tol"], mode["acceptable_tol"]
         state = {"dw_last": 0.0, "it": 0}
-        mu = WARM_MU_BARRIER if self.warm else mode.get("mu_init", 0.1)
+        mu = self.mu0
+        kappa_eps = mode.get("kappa_eps", KAPPA_EPS)
         acceptable = since_best = 0
         best_E = np.inf
         filt = []
@@ -1004,9 +1030,10 @@ class _Run:
                 # (as in LP codes; with the primal step the dual residual stalls)
                 alpha_y = alpha_d
             else:
-                while self.errors_again(mu)[0] <= KAPPA_EPS * mu and mu > tol / 10:
+                while self.errors_again(mu)[0] <= kappa_eps * mu and mu > tol / 10:
                     mu = max(tol / 10, min(KAPPA_MU * mu, mu**THETA_MU))
                     filt.clear()
+                    state["dw_last"] = 0.0   # a new barrier problem: δ_w from its first
                 d, alpha_p, alpha_d = self._filter_step(state, mu, filt)
                 alpha_y = alpha_p  # Ipopt's alpha_for_y = primal
             # Σ kept close to the primal one (Ipopt eq. 16) in the line-search mode
@@ -1102,9 +1129,11 @@ class _Run:
         best_x, best_y, best_w = np.empty(n_x), np.empty_like(a["y"]), np.empty_like(a["w"])
         p = K.LSLoop(tol=mode["tol"], acc_tol=mode["acceptable_tol"], tau_min=TAU_MIN,
                      tau_max=TAU_MAX,
-                     mu=WARM_MU_BARRIER if self.warm else mode.get("mu_init", 0.1),
-                     s_max=S_MAX, delta_w_min=DELTA_W_MIN, delta_w_first=DELTA_W_FIRST,
-                     delta_w_max=DELTA_W_MAX, delta_c=DELTA_C, kappa_eps=KAPPA_EPS,
+                     mu=self.mu0,
+                     s_max=S_MAX, delta_w_min=DELTA_W_MIN,
+                     delta_w_first=mode.get("delta_w_first", DELTA_W_FIRST),
+                     delta_w_max=DELTA_W_MAX, delta_c=DELTA_C,
+                     kappa_eps=mode.get("kappa_eps", KAPPA_EPS),
                      kappa_mu=KAPPA_MU, theta_mu=THETA_MU, kappa_sigma=KAPPA_SIGMA,
                      gamma_theta=GAMMA_THETA, gamma_phi=GAMMA_PHI, delta=DELTA,
                      s_theta=S_THETA, s_phi=S_PHI, eta_phi=ETA_PHI, alpha_min=ALPHA_MIN,

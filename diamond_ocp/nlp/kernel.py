@@ -1077,6 +1077,7 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
             m2 = pow(mu, p->theta_mu);
             mu = py_max(p->tol / 10, m2 < m1 ? m2 : m1);   /* max(tol/10, min(., .)) */
             nf = 0;
+            dw_last = 0.0;   /* a new barrier problem: delta_w from its first trial */
         }
         /* _filter_step */
         fail = factor_with_inertia(s, &lp, &dw_last);
