@@ -97,10 +97,9 @@ def test_the_c_loop_takes_the_python_loops_iterates(battery, monkeypatch, name, 
     for (opt, a), (_, b) in zip(in_c, in_py):
         assert a == b, (name, method, opt, a[:3], b[:3])
     assert counts_c == counts_py
-    if (name, method) == ("velocity_bound", "jerk"):
-        # second-order corrections taken (the only task kind that takes one since the jerk
-        # mode's κ_ε and δ_w; test_the_c_line_search_loop_ends_as_the_python_loop provokes them)
-        assert sum(c["n_soc_taken"] for c in counts_c) > 0
+    # (no task kind takes a second-order correction since the jerk mode's κ_ε and δ_w and
+    # the banded solve's order: test_the_c_line_search_loop_ends_as_the_python_loop provokes
+    # them, taken and rejected)
 
 
 def _both(monkeypatch, nlp, data, option_set, max_iter):
