@@ -44,7 +44,8 @@ def test_files_and_sections(quick):
     out, rep = quick
     assert {p.name for p in out.iterdir()} == {"bench.json", "bench.md", "bench_accuracy.png"}
     assert (out / "bench_accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    for key in ("machine", "reference", "new_task", "methods", "refinement_cost", "saving",
+    for key in ("machine", "reference", "new_task", "methods", "refinement_cost", "vs_toppra",
+                "saving",
                 "accuracy", "time_to_accuracy", "scaling", "memory", "breakdown", "sweeps",
                 "cold_start", "first_run", "targets", "bench_time"):
         assert key in rep, key
@@ -73,10 +74,20 @@ def test_the_same_n_targets_use_the_grid_alone(quick):
     assert rep["solver"]["tol"] is not None
     for key, row in (("convex_new", "convex_new_fixed_grid/fast"),
                      ("convex_repeat", "convex_repeat_cached/fast"),
-                     ("jerk_vs_toppra", "jerk_new_fixed_grid/fast")):
+                     ("jerk_new_stretch", "jerk_new_fixed_grid/fast")):
         assert targets[key]["value"] == rows[row]["median"], key
         assert "solver.tol = null" in targets[key]["target"]
         assert "final N" in targets[key]["note"], key
+    # against toppra: the median of paired ratios (each task by both, one after the other)
+    if peers.toppra_available():
+        for method, factor in (("convex", 1.0), ("jerk", 5.0)):
+            paired = rep["vs_toppra"][method]
+            assert paired["pairs"] == len(paired["ratios"]) >= 1
+            assert paired["min"] <= paired["median"] <= paired["max"]
+            t = targets[f"{method}_vs_toppra"]
+            assert t["value"] == paired["median"] and t["limit"] == factor
+            assert t["unit"] == "×" and "paired tasks" in t["note"]
+            assert "solver.tol = null" in t["target"] and "final N" in t["note"]
     assert rows["convex_repeat_fixed_grid/fast"]["final_N"] == rep["N"]
     assert rows["convex_repeat_cached/fast"]["final_N"] == rep["N"]
     # the repeated task answered by the cache says what solving it again costs

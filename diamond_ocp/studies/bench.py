@@ -16,7 +16,10 @@ Protocol (all wall-clock, time.perf_counter, on this machine):
 - cold is the first call after plan.reset() with a new Planner (the compiled libraries are
   loaded from the disk cache, not compiled);
 - figures are medians over the calls of a series; the subprocess rows (cold start, peak
-  memory) and the sweeps run in fresh processes with OPENBLAS_NUM_THREADS=1.
+  memory) and the sweeps run in fresh processes with OPENBLAS_NUM_THREADS=1;
+- the targets against toppra and the refinement's cost are medians of paired ratios: each
+  task timed both ways one right after the other (the machine's speed drifts over the
+  minutes between two series).
 Errors in T are against converged references: the phase plane at a large N without the
 jerk limit, the jerk method on the fixed grid (solver.tol = null) of the largest N of the
 scaling series with it. A "violation"
@@ -518,10 +521,26 @@ def targets(rep: dict) -> list[dict]:
         return (f"to solver.tol = {rep['solver']['tol']:g}: {1e3 * row['median']:.2f} ms "
                 f"(final N {row.get('final_N')})")
 
+    def against(method, factor):
+        """The paired ratio to toppra (Bench.toppra_paired) against ``factor``, or the two
+        series' medians where the pairs were not measured."""
+        paired = (rep.get("vs_toppra") or {}).get(method)
+        own = c if method == "convex" else j
+        if paired is None:
+            return own, None if t is None else factor * t, "s", []
+        note = [f"median of {paired['pairs']} paired tasks ({paired['min']:.2f}–"
+                f"{paired['max']:.2f}×; {1e3 * paired['fast_median']:.2f} against toppra's "
+                f"{1e3 * paired['toppra_median']:.2f} ms)"]
+        if own is not None and t is not None:
+            note.append(f"the two series' medians: {1e3 * own:.2f} against "
+                        f"{1e3 * t:.2f} ms ({own / t:.2f}×)")
+        return paired["median"], factor, "×", note
+
+    value, limit, unit, note = against("convex", 1.0)
     out = [
         target("convex_vs_toppra", f"convex new task at N = {N}{grid} no slower than toppra "
-               "(interpolation, same N, same tasks)", c, t, "s", reason=no_toppra,
-               note=configured(conv)),
+               "(interpolation, same N, same tasks)", value, limit, unit, reason=no_toppra,
+               note="; ".join(note + [x for x in (configured(conv),) if x])),
         target("convex_new", f"convex new task at N = {N}{grid}", c, 0.010, "s",
                note=configured(conv)),
         target("convex_repeat", f"convex repeated task at N = {N}{grid}, answered by the "
@@ -530,9 +549,12 @@ def targets(rep: dict) -> list[dict]:
                    "" if solved_again is None else
                    f"solved again (cache off): {1e3 * solved_again['median']:.2f} ms",
                    configured(rows.get("convex_repeat/fast"))) if x)),
+    ]
+    value, limit, unit, note = against("jerk", 5.0)
+    out += [
         target("jerk_vs_toppra", f"jerk new task at N = {N}{grid} within 5× toppra's",
-               j, None if t is None else 5 * t, "s", reason=no_jerk or no_toppra,
-               note=configured(jerk)),
+               value, limit, unit, reason=no_jerk or no_toppra,
+               note="; ".join(note + [x for x in (configured(jerk),) if x])),
         target("jerk_new_stretch", f"jerk new task at N = {N}{grid}", j, 0.020, "s",
                kind="stretch", reason=no_jerk, note=configured(jerk)),
     ]
@@ -731,6 +753,37 @@ class Bench:
                 ratios.append(t_ref / t_fix)
             out[method] = {"pairs": len(ratios), "median": _median(ratios),
                            "min": min(ratios), "max": max(ratios), "ratios": ratios}
+        return out
+
+    def toppra_paired(self) -> dict:
+        """The fast solver against toppra, paired: each new task solved by the fast solver
+        on its N-interval grid alone (convex, jerk) and, right after, by toppra
+        (interpolation, N intervals) on the same task without the jerk limit; the median
+        over the tasks of the ratio of the two times. The toppra series of the new-task
+        rows is timed minutes after the fast one, and its median moved by 5.6-10.4 ms
+        between runs on this shared machine while the fast one did not follow."""
+        if not self.toppra:
+            return {}
+        out = {}
+        for method in ("convex", "jerk"):
+            if method == "jerk" and not self.has_jerk:
+                continue
+            _say(f"against toppra, {method}, paired")
+            base = fixed_grid(self.nojerk if method == "convex" else self.problem)
+            self.solve("fast", base, method)
+            peers.solve_toppra(self.nojerk, self.N, "interpolation")
+            ours, theirs = [], []
+            for q_ours, q_toppra in zip(self.tasks[method], self.tasks["convex"]):
+                (t,), _ = time_calls(lambda p: self.solve("fast", p, method),
+                                     [fixed_grid(q_ours)])
+                ours.append(t)
+                (t,), _ = time_calls(lambda p: peers.solve_toppra(p, self.N, "interpolation"),
+                                     [q_toppra])
+                theirs.append(t)
+            ratios = [a / b for a, b in zip(ours, theirs)]
+            out[method] = {"pairs": len(ratios), "median": _median(ratios),
+                           "min": min(ratios), "max": max(ratios), "ratios": ratios,
+                           "fast_median": _median(ours), "toppra_median": _median(theirs)}
         return out
 
     def fixed_grid_rows(self) -> list[dict]:
@@ -956,6 +1009,8 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, N: int = BENCH_N) 
             new_rows = bench.new_task_rows()
         with clock("refinement_cost"):
             refinement = bench.refinement_cost()
+        with clock("vs_toppra"):
+            vs_toppra = bench.toppra_paired()
         with clock("methods"):
             methods = bench.method_table(new_rows)
         with clock("scaling"):
@@ -997,7 +1052,8 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, N: int = BENCH_N) 
         "solver": {"tol": problem.solver.tol, "nlp_solver": problem.solver.nlp_solver},
         "toppra": None if bench.toppra else "toppra not installed (the dev extra has it)",
         "reference": bench.ref_info, "new_task": new_rows, "methods": methods,
-        "refinement_cost": refinement, "saving": saving, "accuracy": accuracy,
+        "refinement_cost": refinement, "vs_toppra": vs_toppra, "saving": saving,
+        "accuracy": accuracy,
         "time_to_accuracy": time_to_accuracy(accuracy), "scaling": scaling,
         "breakdown": breakdowns, "sweeps": sweeps, **sub, "section_times": clock.times,
     }
