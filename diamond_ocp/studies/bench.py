@@ -528,9 +528,9 @@ def targets(rep: dict) -> list[dict]:
         own = c if method == "convex" else j
         if paired is None:
             return own, None if t is None else factor * t, "s", []
-        note = [f"median of {paired['pairs']} paired tasks ({paired['min']:.2f}–"
-                f"{paired['max']:.2f}×; {1e3 * paired['fast_median']:.2f} against toppra's "
-                f"{1e3 * paired['toppra_median']:.2f} ms)"]
+        note = [(f"median of {paired['pairs']} paired tasks ({paired['min']:.2f}–"
+                 f"{paired['max']:.2f}×; {1e3 * paired['fast_median']:.2f} against toppra's "
+                 f"{1e3 * paired['toppra_median']:.2f} ms)")]
         if own is not None and t is not None:
             note.append(f"the two series' medians: {1e3 * own:.2f} against "
                         f"{1e3 * t:.2f} ms ({own / t:.2f}×)")
@@ -774,7 +774,7 @@ class Bench:
             peers.solve_toppra(self.nojerk, self.N, "interpolation")
             ours, theirs = [], []
             for q_ours, q_toppra in zip(self.tasks[method], self.tasks["convex"]):
-                (t,), _ = time_calls(lambda p: self.solve("fast", p, method),
+                (t,), _ = time_calls(lambda p, m=method: self.solve("fast", p, m),
                                      [fixed_grid(q_ours)])
                 ours.append(t)
                 (t,), _ = time_calls(lambda p: peers.solve_toppra(p, self.N, "interpolation"),
