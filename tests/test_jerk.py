@@ -44,15 +44,14 @@ def test_limits_on_the_resampled_trajectory(jerk_cases, jerk_solved):
 
 def test_never_faster_than_convex(jerk_cases, jerk_solved):
     """The jerk optimum is slower than the convex one (both to the default tolerance), and
-    its starting convex solve (the configured grid, no back-off, the looser tolerance of
-    nlp.fast.MODES["convex_start"], 1e-5) at most as long as the convex solve on the same
-    grid, up to that tolerance (2.6e-6 seen from the forward-backward guess, 4e-8 from the
-    guess before it, which took twice the iterations to reach the tolerance)."""
+    its starting convex solve (the configured grid, no back-off, the tolerance of
+    nlp.fast.MODES["convex_start"]) at most as long as the convex solve on the same grid,
+    up to 1e-6 (2.1e-7 seen on the ten task kinds)."""
     for name, r in jerk_solved.items():
         tc = solve(jerk_cases[name], "convex", 200).traversal_time
         assert r.traversal_time >= tc * (1 - 1e-6), name
         fixed = jerk_cases[name].replace(solver={"tol": None})
-        assert r.info["convex_time"] <= solve(fixed, "convex", 200).traversal_time * (1 + 1e-5)
+        assert r.info["convex_time"] <= solve(fixed, "convex", 200).traversal_time * (1 + 1e-6)
 
 
 def test_converges_with_N(battery):
