@@ -111,13 +111,15 @@ MODES = {
     # and from MEHROTRA_PUSH's the jerk solves at N = 3200 took 48–90 iterations on the
     # first five bench tasks (47–50 from BOUND_PUSH's), the jerk T 7e-9 from Ipopt's on one
     # test task (7e-12)
-    # tol 1e-7: the start lays out the jerk grid, and the jerk T follows the grid. From the
+    # tol 1e-8: the start lays out the jerk grid, and the jerk T follows the grid. From the
     # forward-backward guess (planners/convex.py) 1e-5 is reached in ~10 iterations, up to
-    # 1.8e-5 short in T (off_centre_big_corner), and the jerk T then ended 3.4e-8 from
-    # Ipopt's end to end (6 bench tasks; Ipopt's own start to its 1e-6); at 1e-6 3.5e-9
-    # there but 9.0e-8 on off_centre_big_corner; at 1e-7 at most 6.7e-10 on the ten test
-    # task kinds, ~14 iterations (19 from the guess before at 1e-5)
-    "convex_start": {"mehrotra": True, "tol": 1e-7, "acceptable_tol": 1e-4},
+    # 1.8e-5 short in T (off_centre_big_corner; the error bounds each term's
+    # complementarity, not their sum), and the jerk T then ended 3.4e-8 from Ipopt's end to
+    # end (6 bench tasks; Ipopt's own start to its 1e-6); at 1e-6 9.0e-8 on
+    # off_centre_big_corner, at 1e-7 2e-8 on one of 15 bench tasks (its start 3.5e-6 short);
+    # at 1e-8 at most 1.5e-10 on the 15 bench tasks and the ten test task kinds, in 14-17
+    # iterations (23 velocity_bound; 19 from the guess before at 1e-5)
+    "convex_start": {"mehrotra": True, "tol": 1e-8, "acceptable_tol": 1e-4},
     # jerk: κ_ε JERK_KAPPA_EPS and the first δ_w JERK_DELTA_W_FIRST (each μ decrease forgets
     # the last δ_w in the line-search modes). Near the optimum at N = 3200 the b pivots fall
     # below PIVOT_REL and δ_w ~1e-7 is needed; δ_w from 1e-4 (or the last one of an earlier

@@ -49,8 +49,8 @@ def convex_limits(problem):
 # solve against the guess before (a quarter of the MPVC's minimum, tapered to 0 at the ends
 # by sin²): N = 200 234 -> 186, N = 400 247 -> 196, N = 1000 279 -> 223; the jerk method's
 # convex start (then to tol 1e-5) at N = 200 231 -> 113, at N = 1000 225 -> 127 (its jerk
-# solves 428 -> 435 iterations there, one task 36 -> 46), and 149 at N = 200 to the tighter
-# tol 1e-7 it has now (nlp/fast.py MODES); T the same to 1e-11. Scale 0.9 made the jerk
+# solves 428 -> 435 iterations there, one task 36 -> 46), and 14-17 per task to the tighter
+# tol 1e-8 it has now (nlp/fast.py MODES); T the same to 1e-11. Scale 0.9 made the jerk
 # starts slower than before (260), 0.6-0.8 and 2 or 3 passes were alike (183-205).
 START_SCALE = 0.8
 START_PASSES = 2
