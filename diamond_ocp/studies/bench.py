@@ -730,6 +730,13 @@ class Bench:
                        label="convex, repeated task, Planner's result cache",
                        method="convex", nlp_solver="fast", N=self.N)
 
+    def _methods(self):
+        """(method, the config's task for it): convex (without the jerk limit) and, where
+        the config sets jerk_max, jerk."""
+        yield "convex", self.nojerk
+        if self.has_jerk:
+            yield "jerk", self.problem
+
     def refinement_cost(self) -> dict:
         """The refinement's cost, paired: each new task solved as configured and on its
         N-interval grid alone, one right after the other, and the median over the tasks
@@ -738,11 +745,8 @@ class Bench:
         if self.problem.solver.tol is None:
             return {}
         out = {}
-        for method in ("convex", "jerk"):
-            if method == "jerk" and not self.has_jerk:
-                continue
+        for method, base in self._methods():
             _say(f"refinement cost, {method}, paired")
-            base = self.nojerk if method == "convex" else self.problem
             self.solve("fast", base, method)
             self.solve("fast", fixed_grid(base), method)
             ratios = []
@@ -765,12 +769,9 @@ class Bench:
         if not self.toppra:
             return {}
         out = {}
-        for method in ("convex", "jerk"):
-            if method == "jerk" and not self.has_jerk:
-                continue
+        for method, base in self._methods():
             _say(f"against toppra, {method}, paired")
-            base = fixed_grid(self.nojerk if method == "convex" else self.problem)
-            self.solve("fast", base, method)
+            self.solve("fast", fixed_grid(base), method)
             peers.solve_toppra(self.nojerk, self.N, "interpolation")
             ours, theirs = [], []
             for q_ours, q_toppra in zip(self.tasks[method], self.tasks["convex"]):
