@@ -21,6 +21,7 @@ b ≤ B_j²/‖g_j‖² (eq. 11–12). The MPVC is the minimum of all (eq. 12).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -101,17 +102,24 @@ class AccelerationRows:
             QB = np.zeros(0)
         return cls(al, be, ga, B, u, w, v, QB)
 
+    @cached_property
+    def _inertia(self):
+        """Which scalar rows s̈ enters (α > A2_ZERO), and α with 1 in the others (so that
+        interval divides by no zero: their quotients are masked anyway)."""
+        pos = self.alpha > A2_ZERO
+        return pos, np.where(pos, self.alpha, 1.0)
+
     def interval(self, b: np.ndarray):
         """The admissible s̈ at b = ṡ² (n,): (lo, hi), each (n,); lo > hi where none."""
         b = np.asarray(b, dtype=float)
         n = len(b)
         lo = np.full(n, -np.inf)
         hi = np.full(n, np.inf)
+        pos, alpha = self._inertia
         with np.errstate(divide="ignore", invalid="ignore"):
             r = self.beta * b[:, None] + self.gamma
-            pos = self.alpha > A2_ZERO
-            up = np.where(pos, (self.bound - r) / self.alpha, np.inf)
-            dn = np.where(pos, (-self.bound - r) / self.alpha, -np.inf)
+            up = np.where(pos, (self.bound - r) / alpha, np.inf)
+            dn = np.where(pos, (-self.bound - r) / alpha, -np.inf)
             # a zero-inertia row bounds b alone: no s̈ if it is broken
             broken = ~pos & (np.abs(r) > self.bound)
             hi = np.minimum(hi, np.min(up, axis=1, initial=np.inf))
@@ -191,21 +199,8 @@ def reachable_b(rows: AccelerationRows, grid: np.ndarray, b_cap: np.ndarray,
     s̈ bounds lag a pass), but a start near it: what the convex planner starts from."""
     ds2 = 2 * np.diff(grid)
     b = np.zeros(len(grid))
-    if rows.u.shape[1]:
-        bounds = rows.interval
-    else:   # scalar rows only: AccelerationRows.interval's bounds in fewer operations (a
-        # zero-inertia row bounds no s̈; that it may bound b is the MPVC's, in b_cap)
-        pos = rows.alpha > A2_ZERO
-        alpha = np.where(pos, rows.alpha, 1.0)
-
-        def bounds(b):
-            r = rows.beta * b[:, None] + rows.gamma
-            return (np.max(np.where(pos, (-rows.bound - r) / alpha, -np.inf), axis=1,
-                           initial=-np.inf),
-                    np.min(np.where(pos, (rows.bound - r) / alpha, np.inf), axis=1,
-                           initial=np.inf))
     for _ in range(passes):
-        lo, hi = bounds(b)
+        lo, hi = rows.interval(b)
         up = np.concatenate([[0.0], np.cumsum(ds2 * np.maximum(hi[:-1], 0.0))])
         forward = np.minimum.accumulate(b_cap - up) + up
         down = np.concatenate([[0.0], np.cumsum((ds2 * -np.minimum(lo[1:], 0.0))[::-1])])[::-1]
