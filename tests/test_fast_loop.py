@@ -216,16 +216,3 @@ def test_the_c_line_search_loop_ends_as_the_python_loop(battery, monkeypatch):
     for msg in (F.MSG_NAN_FG, F.MSG_INERTIA, F.MSG_LINESEARCH):
         assert any(m.startswith(msg) and "restarted" in m for m in failures), msg
     assert total["n_soc_taken"] > 0 and soc_rejected > 0 and total["n_tiny"] > 0
-
-
-def test_without_numpys_ddot_the_line_search_mode_iterates_in_python(battery, monkeypatch):
-    """Where kernel.blas_dot finds no ddot giving numpy's bits, the line-search mode keeps
-    the Python loop (the same outcome); here it finds one."""
-    assert F.K.blas_dot()
-    nlp, data = captured_nlp(fixed(battery), "jerk", "jerk")
-    with_c, _, _, n_c_ls = _fast_solves(monkeypatch, True,
-                                        lambda: F.FastSolver().solve(nlp, data, "jerk", 3000))
-    monkeypatch.setattr(F.K, "blas_dot", lambda: 0)
-    without, _, _, n_none = _fast_solves(monkeypatch, True,
-                                         lambda: F.FastSolver().solve(nlp, data, "jerk", 3000))
-    assert n_c_ls == 1 and n_none == 0 and with_c == without

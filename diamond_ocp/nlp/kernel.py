@@ -859,27 +859,44 @@ typedef struct {
 enum { LOOP_OPTIMAL, LOOP_ACCEPTABLE, LOOP_BEST, LOOP_MAX_ITER, LOOP_NAN_FG, LOOP_NAN_K,
        LOOP_INERTIA, LOOP_BLOCK };
 
+/* The inertia correction's memory across the iterations (fast._Run.factor_with_inertia's
+   state): dw_last, the δ_w of the last correction (0 before any, and after each μ decrease
+   of the line-search mode); dc_last, its δ_c; needed, whether the last factorisation
+   needed a δ_w */
+typedef struct { double dw_last, dc_last; int needed; } INERTIA;
+
 /* fast._Run.factor_with_inertia: δ_w grows until the matrix has n_e negative pivots, δ_c
-   where it is singular; the same sequence of trials. Returns 0, or LOOP_NAN_K /
-   LOOP_INERTIA. *dw_last: the δ_w of the last correction (0 before any). */
-static int factor_with_inertia(WS* s, const LOOP* p, double* dw_last)
+   where it is singular; the same sequence of trials. While the corrections go on (the last
+   factorisation needed a δ_w > 0), the trials without δ_w are skipped and δ_c is the last
+   one's. Returns 0, or LOOP_NAN_K / LOOP_INERTIA. */
+static int factor_with_inertia(WS* s, const LOOP* p, INERTIA* in)
 {
     long long neg = 0;
     double delta_c = 0.0, dw;
-    int status = ws_prepare(s, 0.0, delta_c, &neg), first;
-    if (status == -2) return LOOP_NAN_K;
-    if (status > 0) {
-        delta_c = p->delta_c;
+    int status, first;
+    if (in->needed && in->dw_last > 0.0) delta_c = in->dc_last;
+    else {
         status = ws_prepare(s, 0.0, delta_c, &neg);
+        if (status == -2) return LOOP_NAN_K;
+        if (status > 0) {
+            delta_c = p->delta_c;
+            status = ws_prepare(s, 0.0, delta_c, &neg);
+        }
+        if (status == 0 && neg == s->n_e) { in->needed = 0; return 0; }
     }
-    if (status == 0 && neg == s->n_e) return 0;
-    first = *dw_last == 0.0;
+    first = in->dw_last == 0.0;
     if (first) dw = p->delta_w_first;
-    else { dw = *dw_last / 3; if (!(dw > p->delta_w_min)) dw = p->delta_w_min; }
+    else { dw = in->dw_last / 3; if (!(dw > p->delta_w_min)) dw = p->delta_w_min; }
     while (dw <= p->delta_w_max) {
         status = ws_prepare(s, dw, delta_c, &neg);
+        if (status == -2) return LOOP_NAN_K;
         if (status > 0 && delta_c == 0.0) { delta_c = p->delta_c; continue; }
-        if (status == 0 && neg == s->n_e) { *dw_last = dw; return 0; }
+        if (status == 0 && neg == s->n_e) {
+            in->dw_last = dw;
+            in->dc_last = delta_c;
+            in->needed = 1;
+            return 0;
+        }
         dw *= first ? 100.0 : 8.0;
     }
     return LOOP_INERTIA;
@@ -936,7 +953,8 @@ void ws_mehrotra_loop(WS* s, LOOP* p)
 {
     long long it;
     STOPS st = {0, 0, INFINITY};
-    double dw_last = 0.0, f = p->f, e[5], ap, ad;
+    INERTIA in = {0.0, 0.0, 0};
+    double f = p->f, e[5], ap, ad;
     p->best_it = -1;
     p->code = 0;
     for (it = 0; it <= p->max_iter; ++it) {
@@ -949,7 +967,7 @@ void ws_mehrotra_loop(WS* s, LOOP* p)
                          p->best_w);
         if (fail >= 0) { p->outcome = fail; return; }
         if (it == p->max_iter) break;
-        fail = factor_with_inertia(s, p, &dw_last);
+        fail = factor_with_inertia(s, p, &in);
         if (fail) { p->outcome = fail; return; }
         ws_mehrotra(s, p->tau_min, p->tau_max, &ap, &ad);
         /* the equality multipliers move with the dual step (fast._Run._iterate) */
@@ -962,10 +980,6 @@ void ws_mehrotra_loop(WS* s, LOOP* p)
 
 /* ---- the line-search mode's iterations (fast._Run._iterate_c_ls) ----------------------- */
 
-/* numpy's float64 vector dot (the BLAS ddot its DOUBLE_dot calls, found by kernel.blas_dot):
-   dphi's grad . dx is numpy's sum in the BLAS's order, which no loop here reproduces */
-typedef double (*ddot_fn)(long long, const double*, long long, const double*, long long);
-
 /* The settings, scratch and outcome of ws_linesearch_loop (the C struct of kernel.LSLoop) */
 typedef struct {
     /* in: fast.py's constants and the mode's tolerances */
@@ -977,10 +991,10 @@ typedef struct {
     double *best_x, *best_y, *best_w;
     /* scratch: the trial point v_t (nv) and its g_t (n_g), a residual r (n_g), the
        quotients dgap / gap (nterm), the direction saved over a second-order correction
-       (sdv nv, sdy n_g, sdw nterm), the filter (filt_cap pairs) */
-    double *v_t, *g_t, *r, *q, *sdv, *sdy, *sdw, *filt;
+       (sdv nv, sdy n_g, sdw nterm), the filter (filt_cap pairs), the products of ∇f·dx
+       (gx n_x) */
+    double *v_t, *g_t, *r, *q, *sdv, *sdy, *sdw, *filt, *gx;
     long long filt_cap;
-    ddot_fn dot;
     /* out */
     double f, best_f;
     long long it, best_it, outcome, code;
@@ -1042,7 +1056,8 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
     long long it, i, k, j, nf = 0;
     long long nv = s->nv, n_g = s->n_g, nterm = s->nterm;
     STOPS st = {0, 0, INFINITY};
-    double dw_last = 0.0, f = p->f, e[5], tp[2], mu = p->mu;
+    INERTIA in = {0.0, 0.0, 0};
+    double f = p->f, e[5], tp[2], mu = p->mu;
     double acc_mu = 0.0, acc_th = 0.0, acc_ph = 0.0, theta_max = 0.0, theta_min = 0.0;
     int have_acc = 0, have_theta = 0, full = 0;
     LOOP lp;   /* the inertia correction's settings */
@@ -1077,10 +1092,10 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
             m2 = pow(mu, p->theta_mu);
             mu = py_max(p->tol / 10, m2 < m1 ? m2 : m1);   /* max(tol/10, min(., .)) */
             nf = 0;
-            dw_last = 0.0;   /* a new barrier problem: delta_w from its first trial */
+            in.dw_last = 0.0;   /* a new barrier problem: delta_w from its first trial */
         }
         /* _filter_step */
-        fail = factor_with_inertia(s, &lp, &dw_last);
+        fail = factor_with_inertia(s, &lp, &in);
         if (fail) { p->outcome = fail; return; }
         for (k = 0; k < nterm; ++k) s->mu[k] = mu;
         direction(s, 0, 0);
@@ -1095,7 +1110,10 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
         }
         have_acc = 0;
         for (k = 0; k < nterm; ++k) p->q[k] = s->dgap[k] / s->gap[k];
-        dphi = (0.0 + p->dot(s->n_x, s->grad, 1, s->dv, 1)) - mu * pairwise_sum(p->q, nterm);
+        /* ∇f·dx as np.sum(grad * dx): numpy's pairwise sum of the products (not BLAS's
+           ddot, whose threads spin on the other core above ~10000 terms) */
+        for (i = 0; i < s->n_x; ++i) p->gx[i] = s->grad[i] * s->dv[i];
+        dphi = pairwise_sum(p->gx, s->n_x) - mu * pairwise_sum(p->q, nterm);
         if (!have_theta) {
             theta_max = 1e4 * py_max(1.0, theta);
             theta_min = 1e-4 * py_max(1.0, theta);
@@ -1249,8 +1267,8 @@ class LSLoop(ctypes.Structure):
         "kappa_soc")]
                 + [(k, _L) for k in ("max_soc", "max_iter", "acceptable_iter")]
                 + [(k, _P) for k in ("best_x", "best_y", "best_w", "v_t", "g_t", "r", "q",
-                                     "sdv", "sdy", "sdw", "filt")]
-                + [("filt_cap", _L), ("dot", _P)]
+                                     "sdv", "sdy", "sdw", "filt", "gx")]
+                + [("filt_cap", _L)]
                 + [(k, ctypes.c_double) for k in ("f", "best_f")]
                 + [(k, _L) for k in ("it", "best_it", "outcome", "code", "n_soc",
                                      "n_soc_taken", "n_tiny", "n_trial")])
@@ -1308,46 +1326,6 @@ def library():
         f.argtypes, f.restype = args, res
         out[name] = f
     return out
-
-
-# the ddot of numpy's BLAS, ILP64 first (the argument types below are long long: an LP64
-# ddot takes the low halves, which the check in blas_dot covers)
-_DDOT_NAMES = ("scipy_cblas_ddot64_", "cblas_ddot64_", "scipy_cblas_ddot", "cblas_ddot")
-
-
-@lru_cache(maxsize=1)
-def blas_dot() -> int:
-    """The address of the BLAS ddot that numpy's float64 vector @ vector calls (its DOUBLE_dot
-    returns 0.0 + ddot), found among the symbols numpy's multiarray module can see, and only
-    if it gives numpy's bits on a set of vectors (lengths 0 to 20011, summed in BLAS's order
-    with several accumulators, and threaded above ~10000 terms); 0 where none does (the
-    line-search mode then iterates in Python). ws_linesearch_loop calls it for the filter's
-    ∇f·dx, where no loop of its own gives numpy's bits."""
-    core = getattr(np, "_core", None) or getattr(np, "core", None)   # numpy 2.x, 1.x
-    path = getattr(getattr(core, "_multiarray_umath", None), "__file__", None)
-    if not path:
-        return 0
-    try:
-        lib = ctypes.CDLL(path)
-    except OSError:
-        return 0
-    rng = np.random.default_rng(12345)
-    cases = []
-    for n in (0, 1, 2, 3, 7, 8, 15, 16, 17, 31, 33, 64, 127, 1000, 2003, 4097, 12345, 20011):
-        a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
-        b = rng.standard_normal(n)
-        cases.append((a, b, np.float64(a @ b).tobytes()))
-    for name in _DDOT_NAMES:
-        try:
-            f = getattr(lib, name)
-        except AttributeError:
-            continue
-        f.restype = ctypes.c_double
-        f.argtypes = [_L, _P, _L, _P, _L]
-        if all(np.float64(0.0 + f(len(a), a.ctypes.data, 1, b.ctypes.data, 1)).tobytes() == want
-               for a, b, want in cases):
-            return ctypes.cast(f, ctypes.c_void_p).value or 0
-    return 0
 
 
 def address(a: np.ndarray) -> int:
