@@ -212,6 +212,9 @@ class Check:
     values: dict
     limits: tuple
     state: tuple | None = field(default=None, repr=False, compare=False)
+    # per_interval's answers by (limit name, n_intervals): the back-off and the verification
+    # of the same check ask for the same maxima
+    _per: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def extended(self, limits) -> "Check":
         """This check with every limit of ``limits`` it lacks measured at the same samples
@@ -249,11 +252,16 @@ class Check:
 
     def per_interval(self, limit: Limit, n_intervals: int) -> np.ndarray:
         """Largest value/bound per grid interval and row, (n_intervals, m); 0 where no
-        sample fell into an interval."""
-        out = np.zeros((n_intervals, limit.m))
-        take, starts, intervals = self._by_interval
-        if len(take):
-            out[intervals] = np.maximum.reduceat(self.ratio(limit)[take], starts, axis=0)
+        sample fell into an interval. Computed once per limit and n_intervals (read-only)."""
+        key = (limit.name, limit.bound, n_intervals)
+        out = self._per.get(key)
+        if out is None:
+            out = np.zeros((n_intervals, limit.m))
+            take, starts, intervals = self._by_interval
+            if len(take):
+                out[intervals] = np.maximum.reduceat(self.ratio(limit)[take], starts, axis=0)
+            out.flags.writeable = False
+            self._per[key] = out
         return out
 
     @cached_property
