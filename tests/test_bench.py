@@ -6,6 +6,7 @@ import json
 import pytest
 
 from diamond_ocp.cli import main
+from diamond_ocp.config import load_config
 from diamond_ocp.studies import bench, peers
 
 from .conftest import BATTERY
@@ -145,6 +146,9 @@ def test_method_table_and_accuracy(quick):
     tta = rep["time_to_accuracy"]
     for name in ("convex", "toppra_collocation"):
         assert tta[name]["time"] is not None or tta[name]["reason"]
+    # timed in pairs wherever both points were found (the target takes the pairs' median)
+    both = all(tta[name]["time"] is not None for name in ("convex", "toppra_collocation"))
+    assert bool(rep["time_to_accuracy_paired"]) == both
     for method in ("convex", "convex_fixed_grid"):
         pts = [p for p in rep["accuracy"] if p["method"] == method]
         assert [p["N"] for p in pts] == rep["scaling"]["N"]
@@ -175,3 +179,25 @@ def test_scaling_breakdown_sweeps_subprocesses(quick):
     assert cold["error"] is None and len(cold["walls"]) >= 1
     assert first["error"] is None and isinstance(first["printed_compiling"], bool)
     assert rep["memory"]["vmhwm_mb"] > 0
+
+
+def test_time_to_accuracy_is_timed_in_pairs(quick):
+    """Bench.accuracy_paired times each new task by the convex method at its point and
+    right after by toppra collocation at its N; the target takes the median ratio (here on
+    points given to it: the quick run's grids may not reach the accuracy)."""
+    if not peers.toppra_available():
+        pytest.skip("toppra not installed")
+    _, rep = quick
+    b = bench.Bench(load_config(BATTERY), bench.QUICK, 100)
+    tta = {"convex": {"time": 1.0, "variant": "convex_fixed_grid", "N": 100},
+           "toppra_collocation": {"time": 2.0, "N": 100, "violation": 0.1}}
+    p = b.accuracy_paired(tta)
+    assert p["pairs"] == len(p["ratios"]) == len(b.tasks["convex"]) >= 1
+    assert p["min"] <= p["median"] <= p["max"] and p["fast_median"] > 0
+    assert b.accuracy_paired({**tta, "toppra_collocation": {"time": None}}) == {}
+    t = {r["key"]: r for r in bench.targets({**rep, "time_to_accuracy": tta,
+                                             "time_to_accuracy_paired": p})}
+    t = t["time_to_accuracy"]
+    assert t["value"] == p["median"] and t["limit"] == 1.0 and t["unit"] == "×"
+    assert "paired tasks" in t["note"] and "accuracy series" in t["note"]
+    check_target(t)

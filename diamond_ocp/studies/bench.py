@@ -582,10 +582,20 @@ def targets(rep: dict) -> list[dict]:
         note = (f"toppra collocation at N = {tc['N']} breaks its limits by "
                 f"{100 * tc['violation']:.2f} %" + (" (marked: > 0.5 %)"
                                                     if tc["violation"] > LIMIT_TOL else ""))
+    value, limit, unit = cv.get("time"), tc.get("time"), "s"
+    paired = rep.get("time_to_accuracy_paired") or {}
+    if paired:
+        value, limit, unit = paired["median"], 1.0, "×"
+        note = "; ".join(x for x in [
+            (f"median of {paired['pairs']} paired tasks ({paired['min']:.2f}–"
+             f"{paired['max']:.2f}×; {1e3 * paired['fast_median']:.2f} against toppra "
+             f"collocation's {1e3 * paired['toppra_median']:.2f} ms)"),
+            (f"the accuracy series' times: {1e3 * cv['time']:.2f} against "
+             f"{1e3 * tc['time']:.2f} ms ({cv['time'] / tc['time']:.2f}×)"), note] if x)
     out.append(target(
         "time_to_accuracy", f"convex time to {ACCURACY_GOAL:g} (limits within "
         f"{100 * LIMIT_TOL:g} %) no slower than toppra collocation's time to "
-        f"{ACCURACY_GOAL:g}", cv.get("time"), tc.get("time"), "s",
+        f"{ACCURACY_GOAL:g}", value, limit, unit,
         reason=cv.get("reason") or tc.get("reason"), note=note))
     sw = rep["sweeps"]
     for method, goal in (("convex", 100.0), ("jerk", 20.0)):
@@ -786,6 +796,38 @@ class Bench:
                            "min": min(ratios), "max": max(ratios), "ratios": ratios,
                            "fast_median": _median(ours), "toppra_median": _median(theirs)}
         return out
+
+    def accuracy_paired(self, tta: dict) -> dict:
+        """time_to_accuracy's two fastest points timed in pairs, as toppra_paired: each new
+        task by the convex method at its point (as configured or on the fixed grid, from
+        its N) and, right after, by toppra collocation at its N; the median over the tasks
+        of the ratio of the two times. The two series of the accuracy section are timed
+        minutes apart, and their ratio moved 1.03–1.55× between runs of the same code on
+        this shared machine. Empty without both points."""
+        cv, tc = tta.get("convex") or {}, tta.get("toppra_collocation") or {}
+        if not self.toppra or cv.get("time") is None or tc.get("time") is None:
+            return {}
+        _say("time to accuracy, paired")
+        configured = cv["variant"] == "convex"
+        n_ours, n_toppra = cv["N"], tc["N"]
+
+        def ours(q):
+            return self.solve("fast", q if configured else fixed_grid(q), "convex", n_ours)
+
+        ours(self.nojerk)
+        peers.solve_toppra(self.nojerk, n_toppra, "collocation")
+        a, b = [], []
+        for q in self.tasks["convex"]:
+            (t,), _ = time_calls(ours, [q])
+            a.append(t)
+            (t,), _ = time_calls(lambda p: peers.solve_toppra(p, n_toppra, "collocation"),
+                                 [q])
+            b.append(t)
+        ratios = [x / y for x, y in zip(a, b)]
+        return {"pairs": len(ratios), "median": _median(ratios), "min": min(ratios),
+                "max": max(ratios), "ratios": ratios, "fast_median": _median(a),
+                "toppra_median": _median(b), "N": n_ours, "variant": cv["variant"],
+                "toppra_N": n_toppra}
 
     def fixed_grid_rows(self) -> list[dict]:
         """The new-task rows on the N-interval grid alone (solver.tol = null: no
@@ -1022,6 +1064,8 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, N: int = BENCH_N) 
                 accuracy += [{"method": "convex_fixed_grid", **p}
                              for p in scaling["fixed_grid"]["convex"]]
             accuracy += bench.toppra_accuracy()
+            tta = time_to_accuracy(accuracy)
+            tta_paired = bench.accuracy_paired(tta)
         with clock("breakdown"):
             breakdowns = bench.breakdowns()
         sweeps = {}
@@ -1055,7 +1099,7 @@ def run(problem: Problem, out_dir: Path, quick: bool = False, N: int = BENCH_N) 
         "reference": bench.ref_info, "new_task": new_rows, "methods": methods,
         "refinement_cost": refinement, "vs_toppra": vs_toppra, "saving": saving,
         "accuracy": accuracy,
-        "time_to_accuracy": time_to_accuracy(accuracy), "scaling": scaling,
+        "time_to_accuracy": tta, "time_to_accuracy_paired": tta_paired, "scaling": scaling,
         "breakdown": breakdowns, "sweeps": sweeps, **sub, "section_times": clock.times,
     }
     report["targets"] = targets(report)
@@ -1178,6 +1222,13 @@ def markdown(rep: dict) -> str:
             lines.append(f"- {method}: {_ms(t['time'])} ms at N = {t['N']}{variant} (error "
                          f"{100 * t['error']:+.5f} %, violation {100 * t['violation']:.3f} %)"
                          + mark)
+    paired = rep.get("time_to_accuracy_paired") or {}
+    if paired:
+        lines.append(f"- paired ({paired['pairs']} new tasks, each by the convex method "
+                     f"({paired['variant']}, N = {paired['N']}) and right after by toppra "
+                     f"collocation at N = {paired['toppra_N']}): median ratio "
+                     f"{paired['median']:.2f}× ({paired['min']:.2f}–{paired['max']:.2f}×; "
+                     f"{_ms(paired['fast_median'])} against {_ms(paired['toppra_median'])} ms)")
     sc = rep["scaling"]
     lines += ["", "## Scaling (fast solver, new tasks)", "",
               "Both methods on the fixed grid (solver.tol = null), and the convex method as "
