@@ -216,3 +216,50 @@ def test_the_c_line_search_loop_ends_as_the_python_loop(battery, monkeypatch):
     for msg in (F.MSG_NAN_FG, F.MSG_INERTIA, F.MSG_LINESEARCH):
         assert any(m.startswith(msg) and "restarted" in m for m in failures), msg
     assert total["n_soc_taken"] > 0 and soc_rejected > 0 and total["n_tiny"] > 0
+
+
+def test_the_inertia_correction_skips_the_unperturbed_trial_while_corrections_go_on(
+        battery, monkeypatch):
+    """While the corrections go on from one iteration to the next (the last factorisation
+    needed a δ_w), the next starts at the last δ_w / 3 without the trial at δ_w = 0 (every
+    other iteration tries δ_w = 0 first); the C loop does the same (the same outcome to the
+    bit, and as many factorisations: _LS_COUNTS). The jerk NLP at N = 800, where the b
+    pivots need δ_w near the optimum."""
+    nlp, data = captured_nlp(fixed(battery).replace(solver={"N": 800}), "jerk", "jerk")
+    iterations = []
+    real_factor, real_fwi = F._Run.factor, F._Run.factor_with_inertia
+
+    def factor_with_inertia(self, state):
+        iterations.append((state["dw_last"], bool(state.get("needed")), []))
+        return real_fwi(self, state)
+
+    def factor(self, delta_w, delta_c):
+        iterations[-1][2].append(delta_w)
+        return real_factor(self, delta_w, delta_c)
+
+    monkeypatch.setattr(F._Run, "factor_with_inertia", factor_with_inertia)
+    monkeypatch.setattr(F._Run, "factor", factor)
+    monkeypatch.setattr(F._Run, "c_loop", False)
+    python = F.FastSolver().solve(nlp, data, "jerk", 3000)
+    monkeypatch.setattr(F._Run, "factor_with_inertia", real_fwi)
+    monkeypatch.setattr(F._Run, "factor", real_factor)
+    monkeypatch.setattr(F._Run, "c_loop", True)
+    c_counts = []
+    real_c_ls = F._Run._iterate_c_ls
+
+    def iterate_c_ls(self):
+        out = real_c_ls(self)
+        c_counts.append(self.ls_counts["n_factor"])
+        return out
+
+    monkeypatch.setattr(F._Run, "_iterate_c_ls", iterate_c_ls)
+    c = F.FastSolver().solve(nlp, data, "jerk", 3000)
+    assert python.status is c.status and _outcome(python) == _outcome(c)
+    assert c_counts == [sum(len(it[2]) for it in iterations)]
+    going_on = [it for it in iterations if it[1] and it[0] > 0]
+    assert going_on   # the skip was taken (twice here)
+    for dw_last, needed, tried in iterations:
+        if needed and dw_last > 0:
+            assert tried[0] == max(F.DELTA_W_MIN, dw_last / 3)
+        else:
+            assert tried[0] == 0.0

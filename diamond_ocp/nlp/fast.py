@@ -588,8 +588,9 @@ MSG_NAN_K = "the Newton matrix holds NaN or inf"
 MSG_INERTIA = "no inertia correction gave a descent direction"
 MSG_BLOCK = "a block function failed (code {})"
 # what the line searches of a run did (_Run.ls_counts, both loops; for the tests):
-# second-order corrections tried and taken, tiny steps taken, trial points
-_LS_COUNTS = ("n_soc", "n_soc_taken", "n_tiny", "n_trial")
+# second-order corrections tried and taken, tiny steps taken, trial points, and the
+# factorisations of the inertia correction
+_LS_COUNTS = ("n_soc", "n_soc_taken", "n_tiny", "n_trial", "n_factor")
 MSG_LINESEARCH = ("the line search found no acceptable step (a restoration phase would "
                   "be needed)")
 
@@ -759,6 +760,7 @@ class _Run:
         self._ap, self._ad = ctypes.c_double(0.0), ctypes.c_double(0.0)
         self._err = np.zeros(5)
         self._accepted = None   # (μ, θ, φ) of the trial point the last step accepted
+        self.ls_counts = None   # what the loop did (_LS_COUNTS), set by the loops
         self._g_trial = np.zeros(n_g)
 
     def _scale(self, ev):
@@ -840,6 +842,8 @@ class _Run:
     # --- the Newton step (kernel.py) ------------------------------------------------------
 
     def factor(self, delta_w, delta_c):
+        if self.ls_counts is not None:
+            self.ls_counts["n_factor"] += 1
         status = self.C["ws_prepare"](ctypes.byref(self.ws), delta_w, delta_c,
                                       ctypes.byref(self._neg))
         return int(status), int(self._neg.value)

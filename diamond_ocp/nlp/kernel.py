@@ -862,8 +862,8 @@ enum { LOOP_OPTIMAL, LOOP_ACCEPTABLE, LOOP_BEST, LOOP_MAX_ITER, LOOP_NAN_FG, LOO
 /* The inertia correction's memory across the iterations (fast._Run.factor_with_inertia's
    state): dw_last, the δ_w of the last correction (0 before any, and after each μ decrease
    of the line-search mode); dc_last, its δ_c; needed, whether the last factorisation
-   needed a δ_w */
-typedef struct { double dw_last, dc_last; int needed; } INERTIA;
+   needed a δ_w; n_factor, the factorisations so far (for the tests) */
+typedef struct { double dw_last, dc_last; int needed; long long n_factor; } INERTIA;
 
 /* fast._Run.factor_with_inertia: δ_w grows until the matrix has n_e negative pivots, δ_c
    where it is singular; the same sequence of trials. While the corrections go on (the last
@@ -877,10 +877,12 @@ static int factor_with_inertia(WS* s, const LOOP* p, INERTIA* in)
     if (in->needed && in->dw_last > 0.0) delta_c = in->dc_last;
     else {
         status = ws_prepare(s, 0.0, delta_c, &neg);
+        ++in->n_factor;
         if (status == -2) return LOOP_NAN_K;
         if (status > 0) {
             delta_c = p->delta_c;
             status = ws_prepare(s, 0.0, delta_c, &neg);
+            ++in->n_factor;
         }
         if (status == 0 && neg == s->n_e) { in->needed = 0; return 0; }
     }
@@ -889,6 +891,7 @@ static int factor_with_inertia(WS* s, const LOOP* p, INERTIA* in)
     else { dw = in->dw_last / 3; if (!(dw > p->delta_w_min)) dw = p->delta_w_min; }
     while (dw <= p->delta_w_max) {
         status = ws_prepare(s, dw, delta_c, &neg);
+        ++in->n_factor;
         if (status == -2) return LOOP_NAN_K;
         if (status > 0 && delta_c == 0.0) { delta_c = p->delta_c; continue; }
         if (status == 0 && neg == s->n_e) {
@@ -953,7 +956,7 @@ void ws_mehrotra_loop(WS* s, LOOP* p)
 {
     long long it;
     STOPS st = {0, 0, INFINITY};
-    INERTIA in = {0.0, 0.0, 0};
+    INERTIA in = {0.0, 0.0, 0, 0};
     double f = p->f, e[5], ap, ad;
     p->best_it = -1;
     p->code = 0;
@@ -999,8 +1002,9 @@ typedef struct {
     double f, best_f;
     long long it, best_it, outcome, code;
     /* what the line searches did (for the tests): second-order corrections tried and
-       taken, tiny steps taken, trial points */
-    long long n_soc, n_soc_taken, n_tiny, n_trial;
+       taken, tiny steps taken, trial points, and the factorisations of the inertia
+       correction */
+    long long n_soc, n_soc_taken, n_tiny, n_trial, n_factor;
 } LSLOOP;
 
 enum { LOOP_LINESEARCH = LOOP_BLOCK + 1, LOOP_FILTER_FULL };
@@ -1056,7 +1060,7 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
     long long it, i, k, j, nf = 0;
     long long nv = s->nv, n_g = s->n_g, nterm = s->nterm;
     STOPS st = {0, 0, INFINITY};
-    INERTIA in = {0.0, 0.0, 0};
+    INERTIA in = {0.0, 0.0, 0, 0};
     double f = p->f, e[5], tp[2], mu = p->mu;
     double acc_mu = 0.0, acc_th = 0.0, acc_ph = 0.0, theta_max = 0.0, theta_min = 0.0;
     int have_acc = 0, have_theta = 0, full = 0;
@@ -1065,7 +1069,7 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
     lp.delta_w_max = p->delta_w_max; lp.delta_c = p->delta_c;
     p->best_it = -1;
     p->code = 0;
-    p->n_soc = p->n_soc_taken = p->n_tiny = p->n_trial = 0;
+    p->n_soc = p->n_soc_taken = p->n_tiny = p->n_trial = p->n_factor = 0;
     for (it = 0; it <= p->max_iter; ++it) {
         double s_d, s_c, tau, ap_max, ap = 0.0, ad, theta, phi, dphi, alpha;
         int fail, first, accepted;
@@ -1096,6 +1100,7 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
         }
         /* _filter_step */
         fail = factor_with_inertia(s, &lp, &in);
+        p->n_factor = in.n_factor;
         if (fail) { p->outcome = fail; return; }
         for (k = 0; k < nterm; ++k) s->mu[k] = mu;
         direction(s, 0, 0);
@@ -1271,7 +1276,7 @@ class LSLoop(ctypes.Structure):
                 + [("filt_cap", _L)]
                 + [(k, ctypes.c_double) for k in ("f", "best_f")]
                 + [(k, _L) for k in ("it", "best_it", "outcome", "code", "n_soc",
-                                     "n_soc_taken", "n_tiny", "n_trial")])
+                                     "n_soc_taken", "n_tiny", "n_trial", "n_factor")])
 
 
 # the outcomes of ws_mehrotra_loop and ws_linesearch_loop (LOOP.outcome, LSLOOP.outcome), in
