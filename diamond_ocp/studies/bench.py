@@ -17,9 +17,9 @@ Protocol (all wall-clock, time.perf_counter, on this machine):
   loaded from the disk cache, not compiled);
 - figures are medians over the calls of a series; the subprocess rows (cold start, peak
   memory) and the sweeps run in fresh processes with OPENBLAS_NUM_THREADS=1;
-- the targets against toppra and the refinement's cost are medians of paired ratios: each
-  task timed both ways one right after the other (the machine's speed drifts over the
-  minutes between two series).
+- the targets against toppra, the time to ACCURACY_GOAL against toppra collocation's and the
+  refinement's cost are medians of paired ratios: each task timed both ways one right after
+  the other (the machine's speed drifts over the minutes between two series).
 Errors in T are against converged references: the phase plane at a large N without the
 jerk limit, the jerk method on the fixed grid (solver.tol = null) of the largest N of the
 scaling series with it. A "violation"
