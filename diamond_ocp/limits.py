@@ -212,7 +212,7 @@ class Check:
     values: dict
     limits: tuple
     state: tuple | None = field(default=None, repr=False, compare=False)
-    # per_interval's answers by (limit name, n_intervals): the back-off and the verification
+    # per_interval's answers by (limit name, bound, n_intervals): the back-off and the verification
     # of the same check ask for the same maxima
     _per: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 

@@ -161,6 +161,28 @@ def time_calls(fn, tasks, fresh: bool = True) -> tuple[list, list]:
     return times, results
 
 
+def time_pairs(first, second, tasks_first, tasks_second) -> dict:
+    """Each task timed by first(task) and, right after, its counterpart by second (each as
+    a new task, time_calls): the pairs' ratios first / second with their median, min and
+    max, and the medians of the two times."""
+    a, b = [], []
+    for p, q in zip(tasks_first, tasks_second):
+        (t,), _ = time_calls(first, [p])
+        a.append(t)
+        (t,), _ = time_calls(second, [q])
+        b.append(t)
+    ratios = [x / y for x, y in zip(a, b)]
+    return {"pairs": len(ratios), "median": _median(ratios), "min": min(ratios),
+            "max": max(ratios), "ratios": ratios, "first_median": _median(a),
+            "second_median": _median(b)}
+
+
+def _named(pairs: dict) -> dict:
+    """time_pairs of the fast solver (first) against toppra (second), in bench.json's keys."""
+    out = {k: v for k, v in pairs.items() if not k.endswith("_median")}
+    return {**out, "fast_median": pairs["first_median"], "toppra_median": pairs["second_median"]}
+
+
 def _median(xs):
     xs = [x for x in xs if x is not None]
     return statistics.median(xs) if xs else None
@@ -759,14 +781,10 @@ class Bench:
             _say(f"refinement cost, {method}, paired")
             self.solve("fast", base, method)
             self.solve("fast", fixed_grid(base), method)
-            ratios = []
-            for q in self.tasks[method]:
-                (t_ref,), _ = time_calls(lambda p: self.solve("fast", p, method), [q])
-                (t_fix,), _ = time_calls(lambda p: self.solve("fast", p, method),
-                                         [fixed_grid(q)])
-                ratios.append(t_ref / t_fix)
-            out[method] = {"pairs": len(ratios), "median": _median(ratios),
-                           "min": min(ratios), "max": max(ratios), "ratios": ratios}
+            solve = (lambda p, m=method: self.solve("fast", p, m))
+            pairs = time_pairs(solve, solve, self.tasks[method],
+                               [fixed_grid(q) for q in self.tasks[method]])
+            out[method] = {k: pairs[k] for k in ("pairs", "median", "min", "max", "ratios")}
         return out
 
     def toppra_paired(self) -> dict:
@@ -783,18 +801,10 @@ class Bench:
             _say(f"against toppra, {method}, paired")
             self.solve("fast", fixed_grid(base), method)
             peers.solve_toppra(self.nojerk, self.N, "interpolation")
-            ours, theirs = [], []
-            for q_ours, q_toppra in zip(self.tasks[method], self.tasks["convex"]):
-                (t,), _ = time_calls(lambda p, m=method: self.solve("fast", p, m),
-                                     [fixed_grid(q_ours)])
-                ours.append(t)
-                (t,), _ = time_calls(lambda p: peers.solve_toppra(p, self.N, "interpolation"),
-                                     [q_toppra])
-                theirs.append(t)
-            ratios = [a / b for a, b in zip(ours, theirs)]
-            out[method] = {"pairs": len(ratios), "median": _median(ratios),
-                           "min": min(ratios), "max": max(ratios), "ratios": ratios,
-                           "fast_median": _median(ours), "toppra_median": _median(theirs)}
+            out[method] = _named(time_pairs(
+                lambda p, m=method: self.solve("fast", p, m),
+                lambda p: peers.solve_toppra(p, self.N, "interpolation"),
+                [fixed_grid(q) for q in self.tasks[method]], self.tasks["convex"]))
         return out
 
     def accuracy_paired(self, tta: dict) -> dict:
@@ -802,7 +812,7 @@ class Bench:
         task by the convex method at its point (as configured or on the fixed grid, from
         its N) and, right after, by toppra collocation at its N; the median over the tasks
         of the ratio of the two times. The two series of the accuracy section are timed
-        minutes apart, and their ratio moved 1.03–1.55× between runs of the same code on
+        minutes apart, and their ratio moved 0.77–1.55× between runs of the same code on
         this shared machine. Empty without both points."""
         cv, tc = tta.get("convex") or {}, tta.get("toppra_collocation") or {}
         if not self.toppra or cv.get("time") is None or tc.get("time") is None:
@@ -816,18 +826,9 @@ class Bench:
 
         ours(self.nojerk)
         peers.solve_toppra(self.nojerk, n_toppra, "collocation")
-        a, b = [], []
-        for q in self.tasks["convex"]:
-            (t,), _ = time_calls(ours, [q])
-            a.append(t)
-            (t,), _ = time_calls(lambda p: peers.solve_toppra(p, n_toppra, "collocation"),
-                                 [q])
-            b.append(t)
-        ratios = [x / y for x, y in zip(a, b)]
-        return {"pairs": len(ratios), "median": _median(ratios), "min": min(ratios),
-                "max": max(ratios), "ratios": ratios, "fast_median": _median(a),
-                "toppra_median": _median(b), "N": n_ours, "variant": cv["variant"],
-                "toppra_N": n_toppra}
+        pairs = time_pairs(ours, lambda p: peers.solve_toppra(p, n_toppra, "collocation"),
+                           self.tasks["convex"], self.tasks["convex"])
+        return {**_named(pairs), "N": n_ours, "variant": cv["variant"], "toppra_N": n_toppra}
 
     def fixed_grid_rows(self) -> list[dict]:
         """The new-task rows on the N-interval grid alone (solver.tol = null: no
