@@ -102,6 +102,13 @@ class AccelerationRows:
             QB = np.zeros(0)
         return cls(al, be, ga, B, u, w, v, QB)
 
+    def every_other(self, start: int) -> AccelerationRows:
+        """The rows at every other point, from ``start`` (the nodes of rows taken at the
+        nodes and midpoints of a grid, start 0)."""
+        return AccelerationRows(self.alpha[start::2], self.beta[start::2],
+                                self.gamma[start::2], self.bound, self.u[start::2],
+                                self.w[start::2], self.v[start::2], self.norm_bound)
+
     @cached_property
     def _inertia(self):
         """Which scalar rows s̈ enters (α > A2_ZERO), and α with 1 in the others (so that
@@ -226,9 +233,11 @@ def b_cap(c: Coefficients, limits) -> np.ndarray:
     return out
 
 
-def mpvc(c: Coefficients, limits) -> MPVC:
-    """The maximum path velocity curve of ``limits`` at the points of c."""
-    b_acc, ok = AccelerationRows.of(c, limits).b_max()
+def mpvc(c: Coefficients, limits, rows: AccelerationRows | None = None) -> MPVC:
+    """The maximum path velocity curve of ``limits`` at the points of c; rows: their
+    AccelerationRows.of(c, limits), where already built."""
+    rows = AccelerationRows.of(c, limits) if rows is None else rows
+    b_acc, ok = rows.b_max()
     speed = {lim.name: np.sqrt(speed_b_max(c, lim)) for lim in limits if lim.order == 1}
     return MPVC(s=c.s, sd_accel=np.sqrt(b_acc), sd_speed=speed, static_ok=ok)
 

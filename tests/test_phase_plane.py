@@ -4,8 +4,8 @@ jerk-limited variant against the jerk-limited optimum."""
 import numpy as np
 import pytest
 
-from diamond_ocp.coefficients import Coefficients
-from diamond_ocp.limits import JointSpeed, Torque
+from diamond_ocp.coefficients import Coefficients, PathDynamics
+from diamond_ocp.limits import JointSpeed, Torque, active_limits
 from diamond_ocp.mpvc import AccelerationRows, reachable_b, speed_b_max
 from diamond_ocp.plan import solve
 from diamond_ocp.result import LIMIT_TOL
@@ -175,3 +175,20 @@ def test_reachable_b_is_the_sequential_forward_backward_pass():
         # (cap - S) + S rounds: the curve holds to the last bits
         assert np.all(b <= cap * (1 + 1e-13)) and b[0] == b[-1] == 0.0
         assert np.any(np.isclose(b[20:60], cap[20:60], rtol=1e-13))   # the curve binds
+
+
+def test_every_other_row_is_the_rows_of_every_other_point(battery):
+    """AccelerationRows.every_other (the convex planner's start guess takes the node rows
+    from the rows at the nodes and midpoints): the rows built at those points alone, with
+    norm rows too (Cartesian acceleration)."""
+    problem = battery.replace(limits={"accel_max": 20.0})
+    dyn = PathDynamics(problem)
+    limits = [lim for lim in active_limits(problem.limits) if lim.order == 2]
+    s = np.linspace(0.0, dyn.length, 41)
+    both = AccelerationRows.of(dyn.at(s), limits)
+    for start in (0, 1):
+        want = AccelerationRows.of(dyn.at(s[start::2]), limits)
+        got = both.every_other(start)
+        assert got.u.shape[1] == 1   # the norm row is there
+        for name in ("alpha", "beta", "gamma", "bound", "u", "w", "v", "norm_bound"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), name)

@@ -56,12 +56,12 @@ START_SCALE = 0.8
 START_PASSES = 2
 
 
-def initial_b(grid: np.ndarray, nodes, limits, sd_max: np.ndarray) -> np.ndarray:
-    """The starting guess of b at the grid nodes (START_SCALE, above): nodes, the
-    coefficients at the grid; sd_max, the MPVC there."""
+def initial_b(grid: np.ndarray, rows: AccelerationRows, sd_max: np.ndarray) -> np.ndarray:
+    """The starting guess of b at the grid nodes (START_SCALE, above): rows, the
+    acceleration-level rows at the grid nodes; sd_max, the MPVC there."""
     cap = np.minimum(sd_max**2, 1e6)   # a path stretch without any limit: ṡ ≤ 1000 m/s
     cap[[0, -1]] = 0.0                 # rest to rest
-    b = reachable_b(AccelerationRows.of(nodes, limits), grid, cap, START_PASSES)
+    b = reachable_b(rows, grid, cap, START_PASSES)
     return START_SCALE * b
 
 
@@ -144,14 +144,15 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
     # the model at the nodes and midpoints: the static check there (the NLP's own points,
     # where its rows would be infeasible), the starting guess and the NLP's parameters
     both = dyn.at(np.sort(np.concatenate([grid, grid[:-1] + 0.5 * np.diff(grid)])))
-    m = mpvc(both, limits)   # one evaluation of the rows for the check and the guess
+    rows_both = AccelerationRows.of(both, limits)   # for the check and the guess
+    m = mpvc(both, limits, rows_both)
     check_static(dyn, limits, both, m.static_ok)
     nodes, mids = _every_other(both, 0), _every_other(both, 1)
     moved = warm.onto(nlp.nlp, grid) if warm is not None else None
     if moved is not None:
         guess, warm = moved, WarmPoint(nlp.nlp, grid, moved)
     else:
-        b0 = initial_b(grid, nodes, limits, m.sd_max[0::2])
+        b0 = initial_b(grid, rows_both.every_other(0), m.sd_max[0::2])
         guess, warm = guess_from_nodes(grid, b0), None
     option_set = "convex" if backoff or warm is not None else "convex_start"
     factors: dict = {}
