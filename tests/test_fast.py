@@ -67,17 +67,18 @@ def captured_nlp(problem, method: str, option_set: str):
     """The NLP and its data of the first solve with option_set as the planner of method
     builds them (fast pipeline)."""
     seen = {}
-    real = S.Solvers.solve
+    real = S.Solvers.solve_in_turn   # every solve goes through it
 
-    def spy(self, nlp, data, option_set, max_iter, warm=None, fallback=True):
-        seen.setdefault(option_set, (nlp, data))
-        return real(self, nlp, data, option_set, max_iter, warm, fallback)
+    def spy(self, nlp, data, tries, fallback=True):
+        for t in tries:
+            seen.setdefault(t[0], (nlp, data))
+        return real(self, nlp, data, tries, fallback)
 
-    S.Solvers.solve = spy
+    S.Solvers.solve_in_turn = spy
     try:
         Planner(nlp_solver="fast").solve(problem, method)
     finally:
-        S.Solvers.solve = real
+        S.Solvers.solve_in_turn = real
     return seen[option_set]
 
 
@@ -166,6 +167,73 @@ def test_a_failing_fast_solve_falls_back_to_ipopt_and_says_so(battery, monkeypat
     assert r.info["attempts"][0] == ("fast", "forced failure", 7)
     assert r.info["attempts"][1][0] == "ipopt"
     assert r.summary()["nlp_solver"] == "ipopt"
+
+
+class _Recorder:
+    """A stand-in for either solver: records (its name, option set, max_iter) and succeeds
+    on the option sets in ``ok``."""
+
+    available = True
+
+    def __init__(self, name, calls, ok=()):
+        self.name, self.calls, self.ok = name, calls, ok
+
+    def solve(self, nlp, data, option_set, max_iter, warm=None, observer=None):
+        self.calls.append((self.name, option_set, max_iter))
+        status = Status.OPTIMAL if (self.name, option_set) in self.ok else Status.FAILED
+        return F.Solution(status=status, x=data.x0, f=0.0, iterations=1, message="",
+                          solver=self.name)
+
+
+@pytest.mark.parametrize("nlp_solver, fallback, ok, expected", [
+    ("fast", True, (), [("fast", "jerk", 400), ("fast", "jerk_fallback", 400),
+                        ("ipopt", "jerk", 400), ("ipopt", "jerk_fallback", 3000)]),
+    ("fast", True, (("fast", "jerk_fallback"),),
+     [("fast", "jerk", 400), ("fast", "jerk_fallback", 400)]),
+    ("fast", True, (("ipopt", "jerk"),),
+     [("fast", "jerk", 400), ("fast", "jerk_fallback", 400), ("ipopt", "jerk", 400)]),
+    ("fast", False, (), [("fast", "jerk", 400)]),
+    ("ipopt", True, (), [("ipopt", "jerk", 400), ("ipopt", "jerk_fallback", 3000)]),
+    ("ipopt", False, (), [("ipopt", "jerk", 400)]),
+])
+def test_option_sets_are_tried_in_turn_on_the_fast_solver_then_on_ipopt(
+        nlp_solver, fallback, ok, expected):
+    """solve_in_turn: the fast solver on each option set until one converges, then Ipopt on
+    each; without fallback the first option set alone; each with its own iteration limit;
+    the attempts listed in that order."""
+    calls = []
+    solvers = S.Solvers(nlp_solver, ipopt=_Recorder("ipopt", calls, ok),
+                        fast=_Recorder("fast", calls, ok))
+    data = type("Data", (), {"grid": np.zeros(3), "x0": np.zeros(2)})()
+    sol, attempts = solvers.solve_in_turn(
+        None, data, [("jerk", 400, 400, None), ("jerk_fallback", 400, 3000, None)], fallback)
+    assert calls == expected
+    assert [a[0] for a in attempts] == [c[0] for c in expected]
+    assert sol.status.ok == bool(ok)
+
+
+def test_a_failing_fast_jerk_solve_tries_the_fast_fallback_option_set_before_ipopt(
+        battery, monkeypatch):
+    """Where the fast solver's "jerk" attempt fails, its "jerk_fallback" attempt comes
+    next (not Ipopt) and reaches the optimum of the first (1e-8: the two option sets'
+    tolerances, as against Ipopt)."""
+    p = fixed(battery)
+    reference = Planner(p).solve(p)
+    real = F.FastSolver.solve
+
+    def jerk_fails(self, nlp, data, option_set="convex", max_iter=3000, warm=None,
+                   observer=None):
+        if option_set == "jerk":
+            return F.Solution(status=Status.FAILED, x=data.x0, f=np.nan, iterations=5,
+                              message="forced failure", solver="fast")
+        return real(self, nlp, data, option_set, max_iter, warm, observer)
+
+    monkeypatch.setattr(F.FastSolver, "solve", jerk_fails)
+    r = Planner(p).solve(p)
+    assert r.nlp_solver == "fast"
+    assert r.info["attempts"][0] == ("fast", "forced failure", 5)
+    assert [a[0] for a in r.info["attempts"]] == ["fast", "fast"]
+    assert r.traversal_time == pytest.approx(reference.traversal_time, rel=T_TOL)
 
 
 def test_a_failed_line_search_solve_is_restarted_once_before_the_fallback(battery,

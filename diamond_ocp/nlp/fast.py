@@ -21,7 +21,7 @@ There is no restoration phase: where the line search fails (or a NaN appears) in
 line-search mode, the solve is restarted once from the same start pushed otherwise inside
 its bounds (the mode's bound_push first, then its restart_push: MODES, LOW_PUSH); where
 that fails too, or the iteration limit is reached, the solve reports failure and the caller
-falls back to Ipopt.
+falls back: the jerk planner to the "jerk_fallback" option set first, then Ipopt.
 """
 
 from __future__ import annotations

@@ -55,22 +55,39 @@ class Solvers:
         Ipopt with the same option set, unless fallback is False (a solve that only
         refines a result already found); without its C kernel Ipopt solves every NLP.
         warm: None, or the solution data.x0 comes from (a Solution, a warm.WarmPoint)."""
-        attempts = []
+        return self.solve_in_turn(nlp, data, [(option_set, max_iter, max_iter, warm)],
+                                  fallback)
+
+    def solve_in_turn(self, nlp, data, tries: list, fallback: bool = True
+                      ) -> tuple[Solution, list]:
+        """solve with the option sets ``tries`` [(option_set, fast_max_iter,
+        ipopt_max_iter, warm)] in turn: the fast solver on each until one converges, then
+        Ipopt on each (Ipopt alone with nlp_solver "ipopt"). With fallback False only the
+        first option set, on the configured solver. Returns the last attempt's solution
+        and every attempt."""
+        attempts: list = []
         n = len(data.grid) - 1
         watch = self.observer
+        tries = tries if fallback else tries[:1]
         if self.nlp_solver == "fast" and not self.fast.available:
             attempts.append(("fast", UNAVAILABLE, 0))   # Ipopt is then the only solver
         elif self.nlp_solver == "fast":
-            if watch is not None:
-                watch("fast", option_set, n, -1, None)
-            sol = self.fast.solve(nlp, data, option_set, max_iter, warm,
-                                  observer=None if watch is None else
-                                  (lambda it, f: watch("fast", option_set, n, it, f)))
-            attempts.append((sol.solver, sol.message, sol.iterations))
-            if sol.status.ok or not fallback:
+            for option_set, max_iter, _, warm in tries:
+                if watch is not None:
+                    watch("fast", option_set, n, -1, None)
+                sol = self.fast.solve(nlp, data, option_set, max_iter, warm,
+                                      observer=None if watch is None else
+                                      (lambda it, f, o=option_set: watch("fast", o, n, it, f)))
+                attempts.append((sol.solver, sol.message, sol.iterations))
+                if sol.status.ok:
+                    return sol, attempts
+            if not fallback:
                 return sol, attempts
-        if watch is not None:
-            watch("ipopt", option_set, n, -1, None)
-        sol = self.ipopt.solve(nlp, data, option_set, max_iter, warm)
-        attempts.append((sol.solver, sol.message, sol.iterations))
+        for option_set, _, max_iter, warm in tries:
+            if watch is not None:
+                watch("ipopt", option_set, n, -1, None)
+            sol = self.ipopt.solve(nlp, data, option_set, max_iter, warm)
+            attempts.append((sol.solver, sol.message, sol.iterations))
+            if sol.status.ok:
+                break
         return sol, attempts

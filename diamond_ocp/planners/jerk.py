@@ -32,7 +32,7 @@ from . import refine
 from .convex import solve_convex
 
 START_TIME_SCALE = 2.0
-JERK_PRIMARY_MAX_ITER = 400  # the first attempt gives way to the fallback options after this
+JERK_PRIMARY_MAX_ITER = 400  # an attempt gives way to the next after this (not Ipopt's last)
 RAMP_RESOLUTION = 3   # intervals at least in a jerk ramp from (to) rest at the path ends
 RAMP_GROWTH = 1.5     # growth of the interval durations away from the ends
 # Shortest end interval, as a share of the uniform one: a ramp much shorter than the grid
@@ -179,8 +179,9 @@ def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
     """The jerk NLP (nlp/jerk.py) on a grid of path parameters, started from the convex
     solution at the same points, slowed down START_TIME_SCALE times, or warm from a jerk
     solution of the same task on another grid (``warm``, a Result: its trajectory at the
-    grid's points, also the check points' expansion positions); fallback: Ipopt and the
-    fallback option set where the first attempt fails."""
+    grid's points, also the check points' expansion positions); fallback: where the first
+    attempt fails, the fast solver's "jerk_fallback" option set, then Ipopt on both
+    (Solvers.solve_in_turn); else the first attempt alone."""
     t0 = time.perf_counter()
     limits = active_limits(problem.limits)
     N = len(grid) - 1
@@ -199,11 +200,13 @@ def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
     data = nlp.data(dyn, grid, limits, (sd / lam) ** 2, sdd / lam**2, h * lam,
                     s_check.reshape(N, -1))
     max_iter = problem.solver.max_iter
-    sol, attempts = solvers.solve(nlp.nlp, data, "jerk", min(max_iter, JERK_PRIMARY_MAX_ITER),
-                                  warm, fallback=fallback)
-    if not sol.status.ok and fallback:
-        sol, more = solvers.solve(nlp.nlp, data, "jerk_fallback", max_iter)
-        attempts += more
+    cap = min(max_iter, JERK_PRIMARY_MAX_ITER)
+    # the fast solver's second option set before Ipopt: on the velocity-bound test task at
+    # N = 3200 the fast "jerk" attempt fails (its line search, 62 iterations) and its
+    # "jerk_fallback" converges in 71 (4 s in all), where Ipopt took 130 iterations, 55 s
+    sol, attempts = solvers.solve_in_turn(
+        nlp.nlp, data, [("jerk", cap, cap, warm), ("jerk_fallback", cap, max_iter, None)],
+        fallback)
     _, a, c, h = nlp.split(data.physical(sol.x))
     c = np.maximum(c, 0.0)
     c[[0, -1]] = 0.0
