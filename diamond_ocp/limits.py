@@ -259,7 +259,9 @@ class Check:
             out = np.zeros((n_intervals, limit.m))
             take, starts, intervals = self._by_interval
             if len(take):
-                out[intervals] = np.maximum.reduceat(self.ratio(limit)[take], starts, axis=0)
+                # np.take: the rows of a 2-D array ~8x faster than fancy indexing
+                out[intervals] = np.maximum.reduceat(np.take(self.ratio(limit), take, axis=0),
+                                                     starts, axis=0)
             out.flags.writeable = False
             self._per[key] = out
         return out
