@@ -175,12 +175,12 @@ class _Recorder:
 
     available = True
 
-    def __init__(self, name, calls, ok=()):
-        self.name, self.calls, self.ok = name, calls, ok
+    def __init__(self, name, calls, ok=(), fails=Status.FAILED):
+        self.name, self.calls, self.ok, self.fails = name, calls, ok, fails
 
     def solve(self, nlp, data, option_set, max_iter, warm=None, observer=None):
         self.calls.append((self.name, option_set, max_iter))
-        status = Status.OPTIMAL if (self.name, option_set) in self.ok else Status.FAILED
+        status = Status.OPTIMAL if (self.name, option_set) in self.ok else self.fails
         return F.Solution(status=status, x=data.x0, f=0.0, iterations=1, message="",
                           solver=self.name)
 
@@ -188,6 +188,8 @@ class _Recorder:
 @pytest.mark.parametrize("nlp_solver, fallback, ok, expected", [
     ("fast", True, (), [("fast", "jerk", 400), ("fast", "jerk_fallback", 400),
                         ("ipopt", "jerk", 400), ("ipopt", "jerk_fallback", 3000)]),
+    ("fast", True, "max_iter", [("fast", "jerk", 400), ("ipopt", "jerk", 400),
+                                ("ipopt", "jerk_fallback", 3000)]),
     ("fast", True, (("fast", "jerk_fallback"),),
      [("fast", "jerk", 400), ("fast", "jerk_fallback", 400)]),
     ("fast", True, (("ipopt", "jerk"),),
@@ -200,10 +202,14 @@ def test_option_sets_are_tried_in_turn_on_the_fast_solver_then_on_ipopt(
         nlp_solver, fallback, ok, expected):
     """solve_in_turn: the fast solver on each option set until one converges, then Ipopt on
     each; without fallback the first option set alone; each with its own iteration limit;
-    the attempts listed in that order."""
+    the attempts listed in that order; a fast attempt out of iterations ("max_iter": the
+    fast solver's every attempt ends so) goes to Ipopt at once."""
     calls = []
+    fails = Status.FAILED
+    if ok == "max_iter":
+        ok, fails = (), Status.MAX_ITER
     solvers = S.Solvers(nlp_solver, ipopt=_Recorder("ipopt", calls, ok),
-                        fast=_Recorder("fast", calls, ok))
+                        fast=_Recorder("fast", calls, ok, fails))
     data = type("Data", (), {"grid": np.zeros(3), "x0": np.zeros(2)})()
     sol, attempts = solvers.solve_in_turn(
         None, data, [("jerk", 400, 400, None), ("jerk_fallback", 400, 3000, None)], fallback)

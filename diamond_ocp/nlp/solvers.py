@@ -3,6 +3,7 @@ solvers, with the fast solver as the default and Ipopt as its fallback."""
 
 from __future__ import annotations
 
+from ..status import Status
 from .convex import ConvexNLP
 from .fast import FastSolver
 from .ipopt import IpoptSolver, Solution
@@ -62,9 +63,11 @@ class Solvers:
                       ) -> tuple[Solution, list]:
         """solve with the option sets ``tries`` [(option_set, fast_max_iter,
         ipopt_max_iter, warm)] in turn: the fast solver on each until one converges, then
-        Ipopt on each (Ipopt alone with nlp_solver "ipopt"). With fallback False only the
-        first option set, on the configured solver. Returns the last attempt's solution
-        and every attempt."""
+        Ipopt on each (Ipopt alone with nlp_solver "ipopt"). A fast attempt that ran out of
+        iterations goes to Ipopt at once: it was creeping, and so was the next option set
+        where measured (the jerk NLP at N = 12000: 400 iterations each, ~2 minutes lost).
+        With fallback False only the first option set, on the configured solver. Returns
+        the last attempt's solution and every attempt."""
         attempts: list = []
         n = len(data.grid) - 1
         watch = self.observer
@@ -81,6 +84,8 @@ class Solvers:
                 attempts.append((sol.solver, sol.message, sol.iterations))
                 if sol.status.ok:
                     return sol, attempts
+                if sol.status is Status.MAX_ITER:
+                    break
             if not fallback:
                 return sol, attempts
         for option_set, _, max_iter, warm in tries:
