@@ -185,31 +185,31 @@ class _Recorder:
                           solver=self.name)
 
 
-@pytest.mark.parametrize("nlp_solver, fallback, ok, expected", [
-    ("fast", True, (), [("fast", "jerk", 400), ("fast", "jerk_fallback", 400),
-                        ("ipopt", "jerk", 400), ("ipopt", "jerk_fallback", 3000)]),
-    ("fast", True, "max_iter", [("fast", "jerk", 400), ("ipopt", "jerk", 400),
-                                ("ipopt", "jerk_fallback", 3000)]),
-    ("fast", True, (("fast", "jerk_fallback"),),
+FAIL, OUT = Status.FAILED, Status.MAX_ITER
+
+
+@pytest.mark.parametrize("nlp_solver, fallback, ok, fast_fails, expected", [
+    ("fast", True, (), FAIL, [("fast", "jerk", 400), ("fast", "jerk_fallback", 400),
+                              ("ipopt", "jerk", 400), ("ipopt", "jerk_fallback", 3000)]),
+    ("fast", True, (), OUT, [("fast", "jerk", 400), ("ipopt", "jerk", 400),
+                             ("ipopt", "jerk_fallback", 3000)]),
+    ("fast", True, (("fast", "jerk_fallback"),), FAIL,
      [("fast", "jerk", 400), ("fast", "jerk_fallback", 400)]),
-    ("fast", True, (("ipopt", "jerk"),),
+    ("fast", True, (("ipopt", "jerk"),), FAIL,
      [("fast", "jerk", 400), ("fast", "jerk_fallback", 400), ("ipopt", "jerk", 400)]),
-    ("fast", False, (), [("fast", "jerk", 400)]),
-    ("ipopt", True, (), [("ipopt", "jerk", 400), ("ipopt", "jerk_fallback", 3000)]),
-    ("ipopt", False, (), [("ipopt", "jerk", 400)]),
+    ("fast", False, (), FAIL, [("fast", "jerk", 400)]),
+    ("ipopt", True, (), FAIL, [("ipopt", "jerk", 400), ("ipopt", "jerk_fallback", 3000)]),
+    ("ipopt", False, (), FAIL, [("ipopt", "jerk", 400)]),
 ])
 def test_option_sets_are_tried_in_turn_on_the_fast_solver_then_on_ipopt(
-        nlp_solver, fallback, ok, expected):
+        nlp_solver, fallback, ok, fast_fails, expected):
     """solve_in_turn: the fast solver on each option set until one converges, then Ipopt on
     each; without fallback the first option set alone; each with its own iteration limit;
-    the attempts listed in that order; a fast attempt out of iterations ("max_iter": the
-    fast solver's every attempt ends so) goes to Ipopt at once."""
+    the attempts listed in that order; a fast attempt out of iterations (fast_fails
+    MAX_ITER) goes to Ipopt at once."""
     calls = []
-    fails = Status.FAILED
-    if ok == "max_iter":
-        ok, fails = (), Status.MAX_ITER
     solvers = S.Solvers(nlp_solver, ipopt=_Recorder("ipopt", calls, ok),
-                        fast=_Recorder("fast", calls, ok, fails))
+                        fast=_Recorder("fast", calls, ok, fast_fails))
     data = type("Data", (), {"grid": np.zeros(3), "x0": np.zeros(2)})()
     sol, attempts = solvers.solve_in_turn(
         None, data, [("jerk", 400, 400, None), ("jerk_fallback", 400, 3000, None)], fallback)
