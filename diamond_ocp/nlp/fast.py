@@ -52,6 +52,17 @@ BOUND_FRAC = 1e-2        # and at most this share of the range from a bound
 # the forward-backward one, planners/convex.START_SCALE; from that one the push matters
 # less: 185–198 iterations on the ten test task kinds at N = 200 for 1e-2–3e-1.)
 MEHROTRA_PUSH = 1e-1
+# The bound multipliers of a cold Mehrotra start: w = MEHROTRA_MU_START / gap, every term
+# on one complementarity (a start on the central path at μ = 1e-3 of the scaled problem)
+# instead of w = 1 (Ipopt's bound_mult_init_val; μ then ~10 at the first iteration, and
+# the steps stall for two or three iterations where it falls to ~1e-5). Mehrotra
+# iterations of the convex method (every solve of a plan, back-offs included) on the ten
+# bench tasks and the ten test task kinds, w = 1 -> this: N = 100 551 -> 505, 200 381 ->
+# 328, 400 444 -> 384, 800 469 -> 396, 1600 479 -> 430, 3200 510 -> 448; T the same to
+# 1.1e-11. μ = 1e-2: 339 / 419 at N = 200 / 800; 3e-3: 333 / 404 (470 at 3200); 3e-4:
+# 324 / 397 (545 at 3200); 1e-4: 359 / 393. With it, bound_push 3e-2 / 3e-1 and
+# START_SCALE 0.7 / 0.9 (planners/convex.py) gave 322–330 at N = 200, 398–420 at 800.
+MEHROTRA_MU_START = 1e-3
 # How far a cold solve pushes its start inside the bounds (bound_push = bound_frac): the
 # mode's "bound_push" (default BOUND_PUSH); where a line-search run fails it is restarted
 # once from the same start pushed by the mode's "restart_push" (default LOW_PUSH). The jerk
@@ -70,7 +81,9 @@ LOW_PUSH = 1e-8
 # - convex, refined grids of 325–550 intervals: 16–18 iterations from the solve on the grid
 #   before, 27–59 cold, at the same optimum (T to 1e-11). Pushed 1e-6 or 1e-8 it took more
 #   than cold, 1e-2 no fewer than 1e-3; the multipliers of the solution moved along (as
-#   densities along the grid) saved no iteration;
+#   densities along the grid) saved no iteration. Since the cold start's MEHROTRA_MU_START,
+#   on the grid of tests/test_warm.py (N = 334): 13–16 warm, 15–18 cold (143 and 162 in
+#   all); push 1e-4–1e-2 by μ 1e-6–1e-3 took 140–228 (1e-3, 1e-3: 140);
 # - jerk, refined grids of 375–750 intervals: 14–29 iterations, 37–49 cold (the coarse
 #   solve of the estimate 8–22, 21–37 cold), the same T to 1e-9. The barrier at 1e-4 drew
 #   the start 30 % away from the optimum first (T 0.297 → 0.386 s on the battery task) and
@@ -105,7 +118,7 @@ SLACK_MOVE = 2.2e-16 ** 0.75  # Ipopt's slack_move: a gap kept at least this, re
 # tolerances of each option set (Ipopt's counterparts in ipopt.OPTION_SETS)
 MODES = {
     "convex": {"mehrotra": True, "tol": 1e-11, "acceptable_tol": 1e-8,
-               "bound_push": MEHROTRA_PUSH},
+               "bound_push": MEHROTRA_PUSH, "mu_start": MEHROTRA_MU_START},
     # the jerk method's start keeps BOUND_PUSH: its loose solution lays out the jerk grid,
     # and from MEHROTRA_PUSH's the jerk solves at N = 3200 took 48–90 iterations on the
     # first five bench tasks (47–50 from BOUND_PUSH's), the jerk T 7e-9 from Ipopt's on one
@@ -118,7 +131,13 @@ MODES = {
     # off_centre_big_corner, at 1e-7 2e-8 on one of 15 bench tasks (its start 3.5e-6 short);
     # at 1e-8 at most 1.5e-10 on the 15 bench tasks and the ten test task kinds, in 14-17
     # iterations (23 velocity_bound; 19 from the guess before at 1e-5)
-    "convex_start": {"mehrotra": True, "tol": 1e-8, "acceptable_tol": 1e-4},
+    # mu_start (MEHROTRA_MU_START), jerk method, six bench tasks and the ten test task
+    # kinds: its convex start's iterations N = 200 259 -> 231, 800 290 -> 276, 1600 292 ->
+    # 278, 3200 302 -> 277; the jerk solves' the same (391, 502, 647 -> 649 and 785 -> 804
+    # at N = 3200, where one task's failing first attempt ran longer before the fallback);
+    # the jerk T the same to 9e-11
+    "convex_start": {"mehrotra": True, "tol": 1e-8, "acceptable_tol": 1e-4,
+                     "mu_start": MEHROTRA_MU_START},
     # jerk: κ_ε JERK_KAPPA_EPS and the first δ_w JERK_DELTA_W_FIRST (each μ decrease forgets
     # the last δ_w in the line-search modes). Near the optimum at N = 3200 the b pivots fall
     # below PIVOT_REL and δ_w ~1e-7 is needed; δ_w from 1e-4 (or the last one of an earlier
@@ -926,7 +945,11 @@ class _Run:
         a["v"][self.n_x:] = np.where(kkt.ineq, self._push(a["g"], lo, hi, np.isfinite(lo),
                                                           np.isfinite(hi), self.push,
                                                           self.frac), 0.0)
-        a["w"][:] = 1.0
+        mu_start = self.mode.get("mu_start")
+        if mu_start is None:
+            a["w"][:] = 1.0
+        else:   # on the central path at μ = mu_start (MEHROTRA_MU_START)
+            a["w"][:] = mu_start / self.gap(a["v"])
         y = self.least_squares_multipliers()
         if y is not None and np.max(np.abs(y), initial=0.0) <= MULTIPLIER_INIT_MAX:
             a["y"][:] = y

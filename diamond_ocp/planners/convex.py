@@ -10,7 +10,8 @@ margin to the 0.5 % the limits must hold to everywhere.
 
 To the tolerance (refine.py) every solve after the first starts warm from the last solution
 on another grid (nlp/warm.py: its unknowns moved onto the new grid): on the test tasks the
-refined solve then takes 16–18 Mehrotra iterations instead of 27–59, the coarse solve of
+refined solve then takes 13–16 Mehrotra iterations instead of 15–18 cold (27–59 cold before
+the cold start's multipliers were centred: nlp/fast.MEHROTRA_MU_START), the coarse solve of
 the error estimate ~14 (at the tight tolerance) instead of ~20 (loose). The back-off
 re-solves start warm from the solution they back off from.
 """
