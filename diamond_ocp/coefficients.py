@@ -218,5 +218,8 @@ def make_grid(path: Path, N: int) -> np.ndarray:
     n[absorb] += N - n.sum()
     if n[absorb] < 1:  # pathological shares: fall back to a uniform grid
         return np.linspace(0.0, path.length, N + 1)
-    nodes = [np.linspace(seg.s0, seg.s0 + seg.length, k + 1)[:-1] for seg, k in zip(segs, n)]
+    # np.linspace(s0, s0 + length, k + 1)[:-1] to the bit (numpy's arange · step + start),
+    # without its ~10 µs of checks per segment
+    nodes = [np.arange(k) * ((seg.s0 + seg.length - seg.s0) / k) + seg.s0
+             for seg, k in zip(segs, n)]
     return np.concatenate(nodes + [np.array([path.length])])

@@ -170,16 +170,28 @@ def _unit_corner_s1(x1: float, y1: float, second: bool) -> float:
     return 0.5 * (lo + hi)
 
 
-def _derivative_matrix(coeffs: np.ndarray, orders: int) -> np.ndarray:
-    """M with (u^j)_j @ M = (d^k r/du^k)_k, k < orders, for r(u) = Σ_j coeffs[j] u^j."""
-    deg1 = len(coeffs)
-    M = np.zeros((deg1, orders, 2))
+@lru_cache(maxsize=16)
+def _falling_factorials(deg1: int, orders: int):
+    """The entries of _derivative_matrix: for each (j, k) with k ≤ j < deg1, k < orders,
+    the row j − k, the column k, the coefficient j and j (j − 1) … (j − k + 1) (exact)."""
+    rows, cols, src, fac = [], [], [], []
     for k in range(orders):
         for j in range(k, deg1):
-            fac = 1.0
+            f = 1.0
             for i in range(k):
-                fac *= j - i
-            M[j - k, k] = fac * coeffs[j]
+                f *= j - i
+            rows.append(j - k), cols.append(k), src.append(j), fac.append(f)
+    return np.array(rows), np.array(cols), np.array(src), np.array(fac)[:, None]
+
+
+def _derivative_matrix(coeffs: np.ndarray, orders: int) -> np.ndarray:
+    """M with (u^j)_j @ M = (d^k r/du^k)_k, k < orders, for r(u) = Σ_j coeffs[j] u^j.
+    (One scatter of the falling factorials times the coefficients: a new path builds five
+    of these, ~20 µs each entry by entry.)"""
+    deg1 = len(coeffs)
+    rows, cols, src, fac = _falling_factorials(deg1, orders)
+    M = np.zeros((deg1, orders, 2))
+    M[rows, cols] = fac * np.asarray(coeffs, dtype=float)[src]
     return M.reshape(deg1, orders * 2)
 
 
