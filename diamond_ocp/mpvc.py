@@ -146,28 +146,47 @@ class AccelerationRows:
                 lo = np.maximum(lo, np.max(np.where(bad, np.inf, q_lo), axis=1))
         return lo, hi
 
-    def b_max(self):
-        """Largest admissible b [m²/s²] (n,) and whether b = 0 is admissible (n,)."""
+    def _half_lines(self, slopes: bool = True):
+        """The scalar rows' bounds on b, K b ≤ E per point (n, P): the pairwise half-lines
+        (j the upper and k the lower end) and the zero-inertia rows' own; K None without
+        slopes (only E, for static_ok)."""
         al, be, ga, B = self.alpha, self.beta, self.gamma, self.bound
         n = al.shape[0]
-        # pairwise half-lines K b ≤ E, j the upper and k the lower end
-        K = al[:, None, :] * be[:, :, None] - al[:, :, None] * be[:, None, :]
         E = (al[:, None, :] * B[None, :, None] + al[:, :, None] * B[None, None, :]
              + al[:, :, None] * ga[:, None, :] - al[:, None, :] * ga[:, :, None])
-        K, E = K.reshape(n, -1), E.reshape(n, -1)
         # zero-inertia rows bound b by themselves (their pairs with each other vanish)
         zero = al <= A2_ZERO
-        K = np.concatenate([K, np.where(zero, be, 0.0), np.where(zero, -be, 0.0)], axis=1)
-        E = np.concatenate([E, np.where(zero, B - ga, 0.0), np.where(zero, B + ga, 0.0)],
-                           axis=1)
+        E = np.concatenate([E.reshape(n, -1), np.where(zero, B - ga, 0.0),
+                            np.where(zero, B + ga, 0.0)], axis=1)
+        if not slopes:
+            return None, E
+        K = al[:, None, :] * be[:, :, None] - al[:, :, None] * be[:, None, :]
+        K = np.concatenate([K.reshape(n, -1), np.where(zero, be, 0.0),
+                            np.where(zero, -be, 0.0)], axis=1)
+        return K, E
+
+    def _static(self, E) -> np.ndarray:
+        n = self.alpha.shape[0]
+        ok = np.all(E >= 0, axis=1) if E.shape[1] else np.ones(n, bool)
+        if self.u.shape[1]:
+            lo, hi = self.interval(np.zeros(n))
+            ok &= lo <= hi
+        return ok
+
+    def static_ok(self) -> np.ndarray:
+        """Whether b = 0 is admissible at each point (n,): b_max's second answer without
+        the curve (a solve that needs no starting guess from it)."""
+        return self._static(self._half_lines(slopes=False)[1])
+
+    def b_max(self):
+        """Largest admissible b [m²/s²] (n,) and whether b = 0 is admissible (n,)."""
+        K, E = self._half_lines()
         with np.errstate(divide="ignore", invalid="ignore"):
             ub = np.where(K > 0, E / K, np.inf)
         b_max = np.min(ub, axis=1, initial=np.inf)
-        static_ok = np.all(E >= 0, axis=1) if E.shape[1] else np.ones(n, bool)
+        static_ok = self._static(E)
         b_max = np.maximum(b_max, 0.0)
         if self.u.shape[1]:
-            lo, hi = self.interval(np.zeros(n))
-            static_ok &= lo <= hi
             b_max = self._bisect(b_max, static_ok)
         return b_max, static_ok
 

@@ -8,6 +8,7 @@ import pytest
 from diamond_ocp import limits as L
 from diamond_ocp.coefficients import PathDynamics
 from diamond_ocp.io import read_trajectory, write_outputs
+from diamond_ocp.mpvc import AccelerationRows
 from diamond_ocp.plan import solve
 from diamond_ocp.planners.convex import solve_convex
 from diamond_ocp.planners.jerk import solve_jerk
@@ -179,3 +180,19 @@ def test_check_profile_finds_an_excess_between_the_nodes(battery):
     assert at_nodes <= 1 + 1e-6 < inside
     per = chk.per_interval(torque, len(r.profile.dt))
     assert per.shape == (len(r.profile.dt), 2) and np.max(per) == inside
+
+
+@pytest.mark.parametrize("accel_max", [None, 30.0])
+def test_static_ok_alone_is_b_maxs(battery, accel_max):
+    """AccelerationRows.static_ok (a warm solve's static check) answers as b_max's second
+    output, to the point, with scalar rows only and with the platform acceleration's norm
+    rows: on a torque limit at the median of gravity's torque along the path, so that b = 0
+    is admissible at some points and not at others."""
+    dyn = PathDynamics(battery)
+    c = dyn.at(np.linspace(0.0, dyn.length, 801))
+    tau = float(np.median(np.max(np.abs(c.a0), axis=1)))
+    limits = [L.Torque(tau)] + ([L.PlatformAcceleration(accel_max)] if accel_max else [])
+    rows = AccelerationRows.of(c, limits)
+    _, ok = rows.b_max()
+    assert 0 < np.sum(ok) < len(ok)
+    np.testing.assert_array_equal(rows.static_ok(), ok)

@@ -146,13 +146,14 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
     # where its rows would be infeasible), the starting guess and the NLP's parameters
     both = dyn.at(np.sort(np.concatenate([grid, grid[:-1] + 0.5 * np.diff(grid)])))
     rows_both = AccelerationRows.of(both, limits)   # for the check and the guess
-    m = mpvc(both, limits, rows_both)
-    check_static(dyn, limits, both, m.static_ok)
     nodes, mids = _every_other(both, 0), _every_other(both, 1)
     moved = warm.onto(nlp.nlp, grid) if warm is not None else None
-    if moved is not None:
+    if moved is not None:   # the static check alone: no guess from the MPVC needed
+        check_static(dyn, limits, both, rows_both.static_ok())
         guess, warm = moved, WarmPoint(nlp.nlp, grid, moved)
     else:
+        m = mpvc(both, limits, rows_both)
+        check_static(dyn, limits, both, m.static_ok)
         b0 = initial_b(grid, rows_both.every_other(0), m.sd_max[0::2])
         guess, warm = guess_from_nodes(grid, b0), None
     option_set = "convex" if backoff or warm is not None else "convex_start"
