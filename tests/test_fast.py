@@ -453,6 +453,50 @@ def test_a_cold_mehrotra_start_is_on_the_central_path(battery, monkeypatch):
         assert np.all(w0 == 1.0)
 
 
+def test_a_start_reuses_the_scalings_evaluation_only_where_it_is_the_scaled_one(
+        battery, monkeypatch):
+    """Where the gradient-based scaling is the identity (the convex NLP's rows come in
+    units of their bounds), a run's start takes g, ∇f and J from the scaling's evaluation:
+    the start state (x, slacks, multipliers, g, ∇f, J) is the one of evaluating again, to
+    the bit, cold and warm; where the scaling is not the identity it evaluates again."""
+    states = []
+    real_start, real_scale = F._Run.start, F._Run._scale
+
+    def scale(self, ev):
+        real_scale(self, ev)
+        if force_again:
+            self._at_start = False
+
+    def start(self):
+        real_start(self)
+        a = self.a
+        states.append((self._at_start, self.warm, [a[k].copy() for k in ("v", "w", "y", "g",
+                                                                            "grad")],
+                       [blk["J"].copy() for blk in self.blocks]))
+
+    monkeypatch.setattr(F._Run, "_scale", scale)
+    monkeypatch.setattr(F._Run, "start", start)
+    p = convex(battery).replace(solver={"tol": 1e-4})
+    runs = {}
+    for force_again in (False, True):
+        states.clear()
+        Planner(p, cache=0).solve(p, "convex")
+        runs[force_again] = list(states)
+    assert [s[0] for s in runs[False]] == [True] * len(runs[False])
+    assert {s[1] for s in runs[False]} == {False, True}   # cold and warm starts
+    for (_, _, arrays, jac), (again, _, arrays2, jac2) in zip(runs[False], runs[True]):
+        assert not again
+        for x, y in zip(arrays + jac, arrays2 + jac2):
+            np.testing.assert_array_equal(x, y)
+    # a scaling that is not the identity: evaluated again
+    monkeypatch.setattr(F, "SCALING_GRADIENT", 1e-3)
+    force_again = False
+    states.clear()
+    Planner(p.replace(solver={"tol": None}), cache=0).solve(p.replace(solver={"tol": None}),
+                                                            "convex")
+    assert states and not any(s[0] for s in states)
+
+
 def test_the_c_scaling_is_the_python_one(battery, monkeypatch):
     """A run scales its NLP (Ipopt's gradient-based scaling) from ∇f and the Jacobian
     evaluated in C (_Run._scale); _Eval.set_scaling evaluates them in Python: the same d_f

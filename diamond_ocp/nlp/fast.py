@@ -794,7 +794,12 @@ class _Run:
         if flag:
             raise _Failure(MSG_BLOCK.format(flag), a["v"][:self.n_x], -1)
         ev.scale_from(a["grad"], [blk["J"] for blk in self.blocks])
-        self._keep = self.frame.set_data(ev)
+        # where every factor is 1 (the convex NLP's rows come in units of their bounds: on
+        # every test task), this evaluation is the scaled problem's, bit for bit: the start
+        # takes g, ∇f and J from it instead of evaluating again (~40 µs at N = 200)
+        self._at_start = ev.d_f == 1.0 and not np.any(ev.d_g != 1.0)
+        if not self._at_start:
+            self._keep = self.frame.set_data(ev)
 
     @staticmethod
     def _push(v, lo, hi, has_lo, has_hi, push=BOUND_PUSH, frac=BOUND_FRAC):
@@ -939,8 +944,10 @@ class _Run:
             return self.start_warm()
         a, kkt = self.a, self.kkt
         # g, J and ∇f at x (the slacks start at g; the least squares need J and ∇f only:
-        # no Hessian, and the gaps are evaluated again below with the slacks in place)
-        self.evaluate(hess=False)
+        # no Hessian, and the gaps are evaluated again below with the slacks in place),
+        # unless the scaling's evaluation left them (_scale)
+        if not self._at_start:
+            self.evaluate(hess=False)
         lo, hi = self.lo_s, self.hi_s
         a["v"][self.n_x:] = np.where(kkt.ineq, self._push(a["g"], lo, hi, np.isfinite(lo),
                                                           np.isfinite(hi), self.push,
@@ -961,7 +968,7 @@ class _Run:
         (WARM_MU, or WARM_MU_BARRIER in the line-search mode), the equality multipliers
         0."""
         a, kkt, n_x = self.a, self.kkt, self.n_x
-        _, g = self.fg(a["v"])
+        g = a["g"] if self._at_start else self.fg(a["v"])[1]   # g at x (_scale, start)
         lo, hi = self.lo_s, self.hi_s
         a["v"][n_x:] = np.where(kkt.ineq, self._push(g, lo, hi, np.isfinite(lo),
                                                           np.isfinite(hi), self.push,
