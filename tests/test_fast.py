@@ -428,7 +428,8 @@ def test_the_c_least_squares_multipliers_are_numpys(battery, monkeypatch):
 def test_a_cold_mehrotra_start_is_on_the_central_path(battery, monkeypatch):
     """A cold convex run starts every bound multiplier at MEHROTRA_MU_START / gap (one
     complementarity, to rounding: w gap is one product of a quotient), a warm one at
-    WARM_MU / gap, the line-search (jerk) runs at w = 1 (Ipopt's bound_mult_init_val)."""
+    WARM_MU / gap; the jerk method's convex start and its line-search (jerk) runs at w = 1
+    (Ipopt's bound_mult_init_val)."""
     seen = []
     real = F._Run.start
 
@@ -441,15 +442,16 @@ def test_a_cold_mehrotra_start_is_on_the_central_path(battery, monkeypatch):
     p = fixed(battery)
     Planner(p, cache=0).solve(p, "jerk")                       # convex start, then jerk
     Planner(p, cache=0).solve(p.replace(solver={"tol": 1e-4}), "convex")  # cold, then warm
-    cold = [c for m, w, c, _ in seen if m.get("mehrotra") and not w]
-    warm = [c for m, w, c, _ in seen if m.get("mehrotra") and w]
-    line_search = [w0 for m, w, _, w0 in seen if not m.get("mehrotra") and not w]
-    assert len(cold) == 2 and warm and line_search
+    convex, start = F.MODES["convex"], F.MODES["convex_start"]
+    cold = [c for m, w, c, _ in seen if m is convex and not w]
+    warm = [c for m, w, c, _ in seen if m is convex and w]
+    at_one = [w0 for m, w, _, w0 in seen if (m is start or not m["mehrotra"]) and not w]
+    assert len(cold) == 1 and warm and len(at_one) >= 2
     for comp in cold:
         np.testing.assert_allclose(comp, F.MEHROTRA_MU_START, rtol=4e-16)
     for comp in warm:
         np.testing.assert_allclose(comp, F.WARM_MU, rtol=4e-16)
-    for w0 in line_search:
+    for w0 in at_one:
         assert np.all(w0 == 1.0)
 
 

@@ -131,13 +131,13 @@ MODES = {
     # off_centre_big_corner, at 1e-7 2e-8 on one of 15 bench tasks (its start 3.5e-6 short);
     # at 1e-8 at most 1.5e-10 on the 15 bench tasks and the ten test task kinds, in 14-17
     # iterations (23 velocity_bound; 19 from the guess before at 1e-5)
-    # mu_start (MEHROTRA_MU_START), jerk method, six bench tasks and the ten test task
-    # kinds: its convex start's iterations N = 200 259 -> 231, 800 290 -> 276, 1600 292 ->
-    # 278, 3200 302 -> 277; the jerk solves' the same (391, 502, 647 -> 649 and 785 -> 804
-    # at N = 3200, where one task's failing first attempt ran longer before the fallback);
-    # the jerk T the same to 9e-11
-    "convex_start": {"mehrotra": True, "tol": 1e-8, "acceptable_tol": 1e-4,
-                     "mu_start": MEHROTRA_MU_START},
+    # Without mu_start (MEHROTRA_MU_START): with it, on six bench tasks and the ten test
+    # task kinds, its iterations fell (N = 200 259 -> 231, 800 290 -> 276, 1600 292 -> 278,
+    # 3200 302 -> 277) and the jerk solves' stayed (391, 502, 647 -> 649), but at N = 3200
+    # velocity_bound's failing first jerk attempt ran 81 iterations instead of 62 before
+    # the fallback, and at N = 4800 it failed both fast option sets (five kinds of ten
+    # handed to Ipopt instead of four)
+    "convex_start": {"mehrotra": True, "tol": 1e-8, "acceptable_tol": 1e-4},
     # jerk: κ_ε JERK_KAPPA_EPS and the first δ_w JERK_DELTA_W_FIRST (each μ decrease forgets
     # the last δ_w in the line-search modes). Near the optimum at N = 3200 the b pivots fall
     # below PIVOT_REL and δ_w ~1e-7 is needed; δ_w from 1e-4 (or the last one of an earlier
