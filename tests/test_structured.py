@@ -60,3 +60,28 @@ def test_assembled_derivatives_equal_casadi_ad(build):
         assert B.sparsity().is_subset(A.sparsity())  # no structural nonzero left out
         dense_a, dense_b = np.asarray(ca.densify(A)), np.asarray(ca.densify(B))
         assert np.max(np.abs(dense_a - dense_b)) <= 1e-13 * np.max(np.abs(dense_b))
+
+
+@pytest.mark.parametrize("build", [build_nlp, build_jerk_nlp], ids=["convex", "jerk"])
+def test_nlps_of_every_grid_size_share_their_blocks_and_derivatives(build):
+    """The block Functions of a transcription depend on the limit shapes only: the NLPs of
+    two grid sizes share them and their derivatives (a new N builds no CasADi Function),
+    and the second one's assembled Jacobian is still CasADi's of its own NLP; other shapes,
+    other blocks."""
+    a, b = build(20), build(33)
+    assert a.n_x != b.n_x
+    for ba, bb in zip(a.blocks, b.blocks):
+        assert ba.fun is bb.fun and ba.objective is bb.objective
+        assert ba.derivatives is bb.derivatives
+    other = build(20, CARTESIAN)
+    assert all(bo.fun is not ba.fun and bo.derivatives is not ba.derivatives
+               for bo, ba in zip(other.blocks, a.blocks))
+    problem, derivatives = b.ipopt_problem
+    jac_ref, _ = _reference(problem)
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0.1, 1.0, problem["x"].shape[0])
+    p = rng.uniform(-1.0, 1.0, problem["p"].shape[0])
+    (g_ref, J_ref), (g, J) = jac_ref(x, p), derivatives["jac_g"](x, p)
+    assert np.array_equal(np.asarray(g), np.asarray(g_ref))
+    dense_a, dense_b = np.asarray(ca.densify(J)), np.asarray(ca.densify(J_ref))
+    assert np.max(np.abs(dense_a - dense_b)) <= 1e-13 * np.max(np.abs(dense_b))

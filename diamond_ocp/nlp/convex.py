@@ -28,6 +28,7 @@ value with the same N and the same kinds of limit.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -55,8 +56,10 @@ class NLPData:
         return x if self.x_scale is None else x * self.x_scale
 
 
-def _blocks(N: int, shapes: tuple):
-    """The interval and node Functions for limits of these shapes."""
+@lru_cache(maxsize=64)
+def _blocks(shapes: tuple):
+    """The interval and node Functions for limits of these shapes (the same for every N:
+    built once, so that the NLPs of every grid size share them and their derivatives)."""
     acc = [sh for sh in shapes if sh.order == 2]
     spd = [sh for sh in shapes if sh.order == 1]
     z = ca.SX.sym("z", 7)
@@ -100,7 +103,7 @@ class ConvexNLP:
         self.N, self.shapes = N, shapes
         acc = [sh for sh in shapes if sh.order == 2]
         spd = [sh for sh in shapes if sh.order == 1]
-        F_i, T_i, F_n = _blocks(N, shapes)
+        F_i, T_i, F_n = _blocks(shapes)
         kk, kn = np.arange(N), np.arange(N + 1)
         x = {"b": kn, "a": N + 1 + kn, "c": 2 * N + 2 + kn, "c_mid": 3 * N + 3 + kk}
         params = R.Params()

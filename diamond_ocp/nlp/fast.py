@@ -165,6 +165,39 @@ SCALING_GRADIENT = 100.0  # Ipopt's nlp_scaling_max_gradient
 MULTIPLIER_INIT_MAX = 1e3  # least-squares equality multipliers larger than this: start at 0
 
 
+# _block_pattern by the derivative Functions it reads (Block.derivatives, shared by the NLPs
+# of every grid size); each entry holds them, so that their ids are never reused
+_PATTERNS: dict = {}
+
+
+def _block_pattern(d: dict) -> tuple:
+    """The sparsity of one block's derivatives, the same for every N: the Jacobian's and
+    the Hessian's (row, column) triplets, the pairs of Jacobian nonzeros in the same block
+    row (the entries of J_Iᵀ D J_I: pair_p, pair_q, pair_r) and the objective gradient's
+    rows (None without objective)."""
+    hit = _PATTERNS.get(id(d))
+    if hit is not None and hit[0] is d:
+        return hit[1]
+    jr, jc = (np.asarray(v, dtype=np.int64)
+              for v in d["rows_jac"].sparsity_out(1).get_triplet())
+    hr, hc = (np.asarray(v, dtype=np.int64) for v in d["hess"].sparsity_out(0).get_triplet())
+    R = d["rows_jac"].sparsity_out(0).size1()
+    pairs = [(a, b, r) for r in range(R) for ia, a in
+             enumerate(np.flatnonzero(jr == r)) for b in np.flatnonzero(jr == r)[ia:]]
+    pairs = tuple(np.array([x[k] for x in pairs], dtype=np.int64) for k in range(3))
+    gr = None
+    if "objective_grad" in d:
+        gr, _ = (np.asarray(v, dtype=np.int64)
+                 for v in d["objective_grad"].sparsity_out(1).get_triplet())
+    out = (jr, jc, hr, hc, pairs, gr)
+    for a in (jr, jc, hr, hc, *pairs, *(() if gr is None else (gr,))):
+        a.flags.writeable = False
+    if len(_PATTERNS) >= 256:
+        _PATTERNS.clear()
+    _PATTERNS[id(d)] = (d, out)
+    return out
+
+
 class _Blocks:
     """The compiled block functions of one structure and the index maps of its copies."""
 
@@ -173,10 +206,7 @@ class _Blocks:
         self.items = []
         for blk in nlp.blocks:
             d = blk.derivatives
-            jr, jc = (np.asarray(v, dtype=np.int64)
-                      for v in d["rows_jac"].sparsity_out(1).get_triplet())
-            hr, hc = (np.asarray(v, dtype=np.int64)
-                      for v in d["hess"].sparsity_out(0).get_triplet())
+            jr, jc, hr, hc, pairs, gr = _block_pattern(d)
             it = {"fj": lib[d["rows_jac"].name()], "fh": lib[d["hess"].name()],
                   "fo": lib[d["objective_grad"].name()] if "objective_grad" in d else None,
                   "var": blk.var.T.copy(), "row": blk.row.T.copy(),
@@ -185,14 +215,8 @@ class _Blocks:
             it["J_row"] = np.ascontiguousarray(blk.row[jr].T)
             it["J_var"] = np.ascontiguousarray(blk.var[jc].T)
             it["H_i"], it["H_j"] = blk.var[hr].T.copy(), blk.var[hc].T.copy()
-            # pairs of Jacobian nonzeros in the same block row: the entries of J_I^T D J_I
-            pairs = [(a, b, r) for r in range(it["R"]) for ia, a in
-                     enumerate(np.flatnonzero(jr == r)) for b in np.flatnonzero(jr == r)[ia:]]
-            it["pair_p"], it["pair_q"], it["pair_r"] = (
-                np.array([x[k] for x in pairs], dtype=np.int64) for k in range(3))
+            it["pair_p"], it["pair_q"], it["pair_r"] = pairs
             if it["fo"] is not None:
-                gr, _ = (np.asarray(v, dtype=np.int64)
-                         for v in d["objective_grad"].sparsity_out(1).get_triplet())
                 it["G_var"] = np.ascontiguousarray(blk.var[gr].T)
             it["rows_buf"] = np.zeros(it["row"].shape)
             flat = it["J_row"].ravel()

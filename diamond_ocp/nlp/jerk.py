@@ -43,6 +43,8 @@ Limits, from their canonical rows (limits.py):
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import casadi as ca
 import numpy as np
 
@@ -74,6 +76,7 @@ def _segments(shapes):
     return out
 
 
+@lru_cache(maxsize=64)
 def _interval_function(shapes) -> ca.Function:
     """The rows of one interval as an SX Function of (z, q): z = (a_k, c_k, a_k+1, c_k+1,
     η_k) with the duration h_k = η_k h̄_k (h̄_k, the guess's, a parameter: η is of order
@@ -129,6 +132,7 @@ def _symbols(shapes):
     return z, q, par
 
 
+@lru_cache(maxsize=64)
 def _node_function(shapes) -> ca.Function:
     """Rows of one node, of z = (b_k, a_k, c_k) and q (the node coefficients of every
     acceleration-level limit): the cone c² − b and those limits' rows."""
@@ -141,6 +145,23 @@ def _node_function(shapes) -> ca.Function:
         rows += R.constraint_rows(sh, R.value_b(sh, q[off: off + sh.width], b, a))
         off += sh.width
     return ca.Function("jerk_node", [z, q], [ca.vertcat(*rows)])
+
+
+@lru_cache(maxsize=64)
+def _duration_function(shapes) -> ca.Function:
+    """The interval's share of the objective: its duration h, plus the smoothing term of
+    each piecewise-constant third-order limit (the same for every N: built once)."""
+    z_h, q_h, par_h = _symbols(shapes)
+    h_h = z_h[4] * par_h["h_scale"][0]
+    share = h_h
+    da_h = z_h[2] - z_h[0]
+    for sh in shapes:
+        if sh.order == 3 and sh.piecewise_constant:
+            lin = R.value(sh, par_h[("constant", sh.name)], 0.0, 0.0, da_h)
+            B = par_h[("bound", sh.name)][0]
+            for j in range(sh.m):   # W h (jerk / bound)², the jerk being lin / h
+                share = share + SMOOTHING * lin[j] ** 2 / (B**2 * h_h)
+    return ca.Function("jerk_interval_time", [z_h, q_h], [share])
 
 
 class JerkNLP:
@@ -175,17 +196,7 @@ class JerkNLP:
             rows[name] = n_int + (r1 + np.arange(m)[None, :]) * (N + 1) + kn[:, None]
             r1 += m
         params = R.Params()
-        z_h, q_h, par_h = _symbols(shapes)
-        h_h = z_h[4] * par_h["h_scale"][0]
-        share = h_h
-        da_h = z_h[2] - z_h[0]
-        for sh in shapes:
-            if sh.order == 3 and sh.piecewise_constant:
-                lin = R.value(sh, par_h[("constant", sh.name)], 0.0, 0.0, da_h)
-                B = par_h[("bound", sh.name)][0]
-                for j in range(sh.m):   # W h (jerk / bound)², the jerk being lin / h
-                    share = share + SMOOTHING * lin[j] ** 2 / (B**2 * h_h)
-        duration = ca.Function("jerk_interval_time", [z_h, q_h], [share])
+        duration = _duration_function(shapes)
         interval = Block(
             fun=F_i, objective=duration,
             var=np.array([N + 1, 2 * N + 2, N + 2, 2 * N + 3, 3 * N + 3])[:, None] + kk,

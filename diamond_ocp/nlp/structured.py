@@ -23,6 +23,12 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+# Block.derivatives by the block's Functions: the NLPs of every grid size share their block
+# Functions (convex._blocks, jerk's are built once per limit shapes), so a new N builds no
+# derivative. Each entry holds its Functions, so that their ids are never reused.
+_DERIVATIVES: dict = {}
+_DERIVATIVES_MAX = 256
+
 
 @dataclass
 class Block:
@@ -52,7 +58,20 @@ class Block:
         rows_jac: (z, q) -> (rows, d rows/dz);
         objective_grad: (z, q) -> (objective, d objective/dz) (absent without objective);
         hess: (z, q, lam, sigma) -> d²(lamᵀ rows + sigma objective)/dz², upper triangle.
+
+        Built once per (fun, objective) and shared by every Block of the same Functions.
         """
+        key = (id(self.fun), id(self.objective))
+        hit = _DERIVATIVES.get(key)
+        if hit is not None and hit[0] is self.fun and hit[1] is self.objective:
+            return hit[2]
+        out = self._derivatives()
+        if len(_DERIVATIVES) >= _DERIVATIVES_MAX:
+            _DERIVATIVES.clear()
+        _DERIVATIVES[key] = (self.fun, self.objective, out)
+        return out
+
+    def _derivatives(self) -> dict:
         z = ca.SX.sym("z", self.fun.sparsity_in(0))
         q = ca.SX.sym("q", self.fun.sparsity_in(1))
         rows = self.fun(z, q)
