@@ -85,3 +85,16 @@ def test_nlps_of_every_grid_size_share_their_blocks_and_derivatives(build):
     assert np.array_equal(np.asarray(g), np.asarray(g_ref))
     dense_a, dense_b = np.asarray(ca.densify(J)), np.asarray(ca.densify(J_ref))
     assert np.max(np.abs(dense_a - dense_b)) <= 1e-13 * np.max(np.abs(dense_b))
+
+
+def test_the_guess_gradient_is_numpys():
+    """convex._gradient (the starting guess's s̈ = b'/2) is np.gradient to the bit, on
+    uniform, non-uniform and piecewise-uniform grids (make_grid's)."""
+    from diamond_ocp.nlp.convex import _gradient
+    rng = np.random.default_rng(4)
+    for n in (2, 3, 201):
+        for x in (np.arange(n) * 0.37, np.cumsum(rng.uniform(0.01, 1.0, n)),
+                  np.concatenate([np.linspace(0, 1, n // 2 + 1)[:-1],
+                                  1 + np.linspace(0, 2, n - n // 2)])):
+            f = rng.normal(size=n) * 10.0 ** rng.uniform(-8, 3)
+            np.testing.assert_array_equal(_gradient(f, x), np.gradient(f, x))

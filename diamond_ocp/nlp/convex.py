@@ -195,11 +195,30 @@ class ConvexNLP:
         return NLPData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0)
 
 
+def _gradient(f: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """np.gradient(f, x) of 1-D arrays (second order inside, first order at the ends), its
+    arithmetic in its order (the same bits) without its generic set-up (~60 µs of 80)."""
+    dx = np.diff(x)
+    out = np.empty(len(f))
+    if (dx == dx[0]).all():
+        h = dx[0]
+        out[1:-1] = (f[2:] - f[:-2]) / (2.0 * h)
+        out[0] = (f[1] - f[0]) / h
+        out[-1] = (f[-1] - f[-2]) / h
+        return out
+    dx1, dx2 = dx[:-1], dx[1:]
+    out[1:-1] = (-dx2 / (dx1 * (dx1 + dx2)) * f[:-2] + (dx2 - dx1) / (dx1 * dx2) * f[1:-1]
+                 + dx1 / (dx2 * (dx1 + dx2)) * f[2:])
+    out[0] = (f[1] - f[0]) / dx[0]
+    out[-1] = (f[-1] - f[-2]) / dx[-1]
+    return out
+
+
 def guess_from_nodes(grid: np.ndarray, b: np.ndarray, a: np.ndarray | None = None):
     """An initial decision vector (b, a, c, c_mid) from node values of b (and a)."""
     b = np.maximum(b, 0.0)
     if a is None:
-        a = np.gradient(b, grid) / 2
+        a = _gradient(b, grid) / 2
     ds = np.diff(grid)
     bm = np.maximum(b[:-1] + ds * (3 * a[:-1] + a[1:]) / 4, 0.0)
     return np.concatenate([b, a, np.sqrt(b), np.sqrt(bm)])
