@@ -382,8 +382,25 @@ class _Eval:
 
     def set_scale(self, d_f, d_g):
         self.d_f, self.d_g = d_f, d_g
-        self._d_blk = [np.ascontiguousarray(d_g[it["row"]]) for it in self.blocks.items]
-        self._dJ = [d_g[it["J_row"]] for it in self.blocks.items]
+        self._per_block = None   # d_g per block row and per Jacobian entry, on first use
+
+    def _scales(self):
+        if self._per_block is None:
+            items = self.blocks.items
+            self._per_block = ([np.ascontiguousarray(self.d_g[it["row"]]) for it in items],
+                               [self.d_g[it["J_row"]] for it in items])
+        return self._per_block
+
+    @property
+    def _d_blk(self) -> list:
+        """d_g of each block's rows, (ncopy, R) per block (gathered on first use: a run
+        whose scaling is the identity never needs them)."""
+        return self._scales()[0]
+
+    @property
+    def _dJ(self) -> list:
+        """d_g of each block's Jacobian entries, (ncopy, nnzJ) per block."""
+        return self._scales()[1]
 
     def set_scaling(self, x):
         """Scale f and every row of g from their gradients at x (evaluated here; _Run
