@@ -215,6 +215,8 @@ class Check:
     # per_interval's answers by (limit name, bound, n_intervals): the back-off and the verification
     # of the same check ask for the same maxima
     _per: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    # _by_interval given by the maker of the samples where it knows it (check_profile)
+    grouping: tuple | None = field(default=None, repr=False, compare=False)
 
     def extended(self, limits) -> "Check":
         """This check with every limit of ``limits`` it lacks measured at the same samples
@@ -231,7 +233,7 @@ class Check:
         order = (*limits, *(lim for lim in self.limits if lim.name not in named))
         return Check(t=self.t, s=self.s, interval=self.interval,
                      values={lim.name: values[lim.name] for lim in order},
-                     limits=order, state=self.state)
+                     limits=order, state=self.state, grouping=self.grouping)
 
     def ratio(self, limit: Limit) -> np.ndarray:
         """(n, m) value / bound (NaN without a bound)."""
@@ -266,11 +268,24 @@ class Check:
             self._per[key] = out
         return out
 
+    def worst_per_interval(self, limit: Limit, n_intervals: int) -> np.ndarray:
+        """The largest value/bound per grid interval over the limit's rows, (n_intervals,)
+        (per_interval's rows reduced; 0 where no sample fell into an interval)."""
+        per = self.per_interval(limit, n_intervals)
+        out = np.zeros(n_intervals)
+        if per.shape[1]:
+            out = per[:, 0].copy()
+            for j in range(1, per.shape[1]):   # = np.max(per, axis=1), ~4x faster
+                np.maximum(out, per[:, j], out=out)
+        return out
+
     @cached_property
     def _by_interval(self):
-        """The samples with a known interval sorted by it, where each interval's run
-        starts, and the intervals: the grouping of per_interval (np.maximum.at, by one
-        sort)."""
+        """The samples with a known interval grouped by it (the order within a group does
+        not matter to a maximum), where each interval's run starts, and the intervals: the
+        grouping of per_interval (np.maximum.at, by one sort unless given)."""
+        if self.grouping is not None:
+            return self.grouping
         k = np.asarray(self.interval)
         take = np.flatnonzero(k >= 0)
         take = take[np.argsort(k[take], kind="stable")]
@@ -278,14 +293,15 @@ class Check:
         return take, starts, k[take][starts]
 
 
-def measure(limits, c, sd, sdd, sddd=None, t=None, interval=None) -> Check:
-    """Every limit's values at the path points of c with the path state there."""
+def measure(limits, c, sd, sdd, sddd=None, t=None, interval=None, grouping=None) -> Check:
+    """Every limit's values at the path points of c with the path state there; grouping:
+    Check.grouping, where the caller knows it."""
     n = len(c.s)
     return Check(t=np.zeros(n) if t is None else np.asarray(t),
                  s=np.asarray(c.s), interval=(np.full(n, -1) if interval is None
                                               else np.asarray(interval)),
                  values={lim.name: lim.values(c, sd, sdd, sddd) for lim in limits},
-                 limits=tuple(limits), state=(c, sd, sdd, sddd))
+                 limits=tuple(limits), state=(c, sd, sdd, sddd), grouping=grouping)
 
 
 def check_profile(limits, dyn, profile, per_interval: int = 8, extra_t=()) -> Check:
@@ -304,4 +320,14 @@ def check_profile(limits, dyn, profile, per_interval: int = 8, extra_t=()) -> Ch
     k = np.concatenate([k_inner, np.minimum(np.arange(len(tn)), len(dt) - 1), k_extra])
     s, sd, sdd, sddd = profile.sample(t)
     c = dyn.at(s)   # third-order fields on first use (the path jerk needs none)
-    return measure(limits, c, sd, sdd, sddd, t=t, interval=k)
+    grouping = None
+    if not len(extra_t) and len(dt):
+        # the grouping by interval without a sort: interval i holds its inner samples and
+        # node i, the last one node N as well (Check._by_interval's groups, in another
+        # order within each)
+        n, P = len(dt), per_interval
+        groups = np.empty((n, P + 1), dtype=np.int64)
+        groups[:, :P] = np.arange(n * P).reshape(n, P)
+        groups[:, P] = n * P + np.arange(n)
+        grouping = (np.append(groups.ravel(), n * P + n), np.arange(n) * (P + 1), np.arange(n))
+    return measure(limits, c, sd, sdd, sddd, t=t, interval=k, grouping=grouping)

@@ -210,3 +210,23 @@ def test_column_reductions_are_numpys():
         for init in (np.inf, -np.inf, 0.0):
             np.testing.assert_array_equal(_min_cols(a, init), np.min(a, axis=1, initial=init))
             np.testing.assert_array_equal(_max_cols(a, init), np.max(a, axis=1, initial=init))
+
+
+def test_check_profiles_grouping_by_interval_is_the_sorted_one(battery):
+    """check_profile knows which interval each sample is in and hands the grouping to the
+    Check: per_interval and worst_per_interval are those of the Check's own sort (the
+    same maxima, to the bit), with and without extra sample times."""
+    import dataclasses
+    problem = battery.replace(limits={"jerk_max": None}, solver={"method": "convex"})
+    r = solve_convex(problem, 40, backoff=False)
+    limits = [L.Torque(problem.limits.tau_max), L.JointSpeed(problem.limits.qd_max)]
+    n = len(r.profile.dt)
+    for extra in ((), r.profile.t[3:6] + 1e-4):
+        chk = L.check_profile(limits, r.dynamics, r.profile, 8, extra_t=extra)
+        assert (chk.grouping is None) == bool(len(extra))
+        sorted_ = dataclasses.replace(chk, grouping=None)
+        for lim in limits:
+            np.testing.assert_array_equal(chk.per_interval(lim, n),
+                                          sorted_.per_interval(lim, n))
+            np.testing.assert_array_equal(chk.worst_per_interval(lim, n),
+                                          np.max(sorted_.per_interval(lim, n), axis=1))

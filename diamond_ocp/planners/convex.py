@@ -78,7 +78,7 @@ def backoff_factors(check, limits, n_intervals: int, factors: dict) -> dict | No
     speed scales linearly with it)."""
     out, moved = {}, False
     for lim in limits:
-        ratio = np.max(check.per_interval(lim, n_intervals), axis=1)
+        ratio = check.worst_per_interval(lim, n_intervals)
         f = factors.get(lim.name, np.ones(n_intervals)).copy()
         over = ratio > 1 + BACKOFF_TOL
         if np.any(over):

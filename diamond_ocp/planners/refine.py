@@ -84,7 +84,7 @@ def verified(result, solve_on=None, grid=None):
         worst = np.zeros(n)
         for lim in result.limits:
             if lim.name in result.enforced:
-                worst = np.maximum(worst, np.max(chk.per_interval(lim, n), axis=1))
+                worst = np.maximum(worst, chk.worst_per_interval(lim, n))
         bad = np.flatnonzero(worst > 1 + LIMIT_TOL)
         if not len(bad):
             return result
