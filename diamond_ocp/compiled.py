@@ -28,6 +28,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import casadi as ca
@@ -297,6 +298,10 @@ class ColumnFunction:
         self._cargs = (self._n, self._in_ptr, self._in_stride, self._out_ptr, self._out_stride)
         self._maps: dict[tuple, tuple] = {}  # (n, broadcast inputs) -> map, its buffer
         self._flat: ca.Function | None = None
+        # into() fills the argument arrays above and then calls: one thread at a time
+        # (two Planners in two threads share the model's functions; unlocked, one
+        # thread's pointers replaced the other's between the two and corrupted the heap)
+        self._lock = threading.Lock()
 
     def __repr__(self) -> str:
         kind = "compiled" if self.compiled else "CasADi fallback"
@@ -400,6 +405,10 @@ class ColumnFunction:
         in the same slot; the arrays of the last call stay referenced for that purpose.
         Outputs must not overlap the inputs.
         """
+        with self._lock:
+            self._into(outputs, inputs)
+
+    def _into(self, outputs: list, inputs: tuple) -> None:
         if len(outputs) != self.n_out or len(inputs) != self.n_in:
             raise TypeError(f"{self.name}: {self.n_out} outputs and {self.n_in} inputs "
                             f"expected, got {len(outputs)} and {len(inputs)}")

@@ -158,3 +158,36 @@ def test_a_planner_answers_a_task_planned_again_from_its_cache(battery):
     assert solve(p) is not solve(p)                       # solve() never caches
     with pytest.raises(ConfigError, match="cache"):
         Planner(p, cache=-1)
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["a planner each", "one planner"])
+def test_planners_in_threads_plan_what_they_plan_alone(battery, shared):
+    """Two threads planning at once (each with its own Planner, or one shared) get the
+    Results of planning one after the other, to the bit. The model's compiled functions
+    are shared by every Planner of a process; before they took one caller at a time, the
+    second thread's argument pointers replaced the first's and the process died of a
+    corrupted heap."""
+    import threading
+
+    problem = battery.replace(limits={"jerk_max": None},
+                              solver={"method": "convex", "tol": None, "N": 100})
+    places = [[problem.path.place[0] + 0.004 * i, problem.path.place[1]] for i in range(12)]
+    alone = [Planner(problem, cache=0).plan(place=q).traversal_time for q in places]
+    common = Planner(problem, cache=0)
+    got: dict = {}
+    errors: list = []
+
+    def work(k):
+        try:
+            planner = common if shared else Planner(problem, cache=0)
+            got[k] = [planner.plan(place=q).traversal_time for q in places[k::2]]
+        except Exception as exc:   # noqa: BLE001 (reported below, with the thread's task)
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    assert got[0] == alone[0::2] and got[1] == alone[1::2]
