@@ -396,6 +396,38 @@ def test_run_frames_are_kept_for_the_last_layouts_only(battery):
     assert len(solver._kkts) >= 2 * F.FRAME_LAYOUTS
 
 
+def test_the_c_gather_plans_are_numpys(battery, monkeypatch):
+    """kernel.plan (the Newton matrix's gather plans in C) builds _plan_numpy's arrays: on
+    random targets (some past n, some targets forced, none or several attached arrays) and
+    on every plan of the convex and jerk NLPs of a task."""
+    from diamond_ocp.nlp import kernel as K
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n, nt = int(rng.integers(1, 200)), int(rng.integers(0, 600))
+        tgt = rng.integers(0, n + 20, nt)
+        forced = rng.choice(n, int(rng.integers(0, n + 1)), replace=False)
+        att = [rng.integers(-5, 10**6, nt) for _ in range(int(rng.integers(0, 3)))]
+        a, b = F._plan_numpy(tgt, n, forced, *att), K.plan(tgt, n, forced, *att)
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert x.dtype == y.dtype
+            np.testing.assert_array_equal(x, y)
+    calls = []
+    real = F._plan
+
+    def spy(*args):
+        calls.append((args, real(*args)))
+        return calls[-1][1]
+
+    monkeypatch.setattr(F, "_plan", spy)
+    p = fixed(battery)
+    Planner(p, cache=0).solve(p, "jerk")   # the convex start's NLP and the jerk NLP
+    assert len(calls) >= 6
+    for args, got in calls:
+        for x, y in zip(got, F._plan_numpy(*args)):
+            np.testing.assert_array_equal(x, y)
+
+
 def test_the_c_least_squares_multipliers_are_numpys(battery, monkeypatch):
     """ws_ls_multipliers (one C call) gives _least_squares_numpy's multipliers to the bit:
     the same cold-start iterations and optimum on the convex and jerk tasks."""

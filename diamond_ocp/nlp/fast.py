@@ -198,6 +198,37 @@ def _block_pattern(d: dict) -> tuple:
     return out
 
 
+def _plan_numpy(tgt, n, forced, *attached):
+    """The targets (< n) with terms, and the forced ones, grouped by their number
+    of terms (then by target): grp = (count, targets) per group, tgt the targets,
+    the attached arrays per term, each target's terms in their original order. A
+    gather loop over one group has the same trip count for every target, which the
+    branch predictor follows (varying counts mispredicted at about every target).
+    The reference of kernel.plan, which builds the same arrays in C."""
+    keep = tgt < n
+    tgt = tgt[keep]
+    order = np.argsort(tgt, kind="stable")
+    count = np.bincount(tgt, minlength=n)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+    has = count > 0
+    has[forced] = True
+    ent = np.flatnonzero(has)
+    ent = ent[np.argsort(count[ent], kind="stable")]
+    cnt = count[ent]
+    first = np.repeat(start[ent] - (np.cumsum(cnt) - cnt), cnt) + np.arange(cnt.sum())
+    terms = order[first]
+    vals, lens = np.unique(cnt, return_counts=True)
+    grp = np.stack([vals, lens], 1).ravel().astype(np.int64)
+    return [grp, ent.astype(np.int64)] + [
+        np.ascontiguousarray(a[keep][terms], dtype=np.int64) for a in attached]
+
+
+def _plan(tgt, n, forced, *attached) -> list:
+    """_plan_numpy's arrays, from the kernel where it is compiled."""
+    out = K.plan(tgt, n, forced, *attached)
+    return _plan_numpy(tgt, n, forced, *attached) if out is None else out
+
+
 class _Blocks:
     """The compiled block functions of one structure and the index maps of its copies."""
 
@@ -315,37 +346,14 @@ class _KKT:
             assert it["J_row"].shape[0] == nc
         size = self.dump
 
-        def plan(tgt, n, forced, *attached):
-            """The targets (< n) with terms, and the forced ones, grouped by their number
-            of terms (then by target): grp = (count, targets) per group, tgt the targets,
-            the attached arrays per term, each target's terms in their original order. A
-            gather loop over one group has the same trip count for every target, which the
-            branch predictor follows (varying counts mispredicted at about every target)."""
-            keep = tgt < n
-            tgt = tgt[keep]
-            order = np.argsort(tgt, kind="stable")
-            count = np.bincount(tgt, minlength=n)
-            start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
-            has = count > 0
-            has[forced] = True
-            ent = np.flatnonzero(has)
-            ent = ent[np.argsort(count[ent], kind="stable")]
-            cnt = count[ent]
-            first = np.repeat(start[ent] - (np.cumsum(cnt) - cnt), cnt) + np.arange(cnt.sum())
-            terms = order[first]
-            vals, lens = np.unique(cnt, return_counts=True)
-            grp = np.stack([vals, lens], 1).ravel().astype(np.int64)
-            return [grp, ent.astype(np.int64)] + [
-                np.ascontiguousarray(a[keep][terms], dtype=np.int64) for a in attached]
-
         k_tgt, k_src = np.concatenate(k_tgt), np.concatenate(k_src)
         j_src, j_row, j_var = (np.concatenate(a) for a in (j_src, j_row, j_var))
         n_x, n_g = blocks.nlp.n_x, blocks.nlp.n_g
         # K: the entries without terms stay 0 from the allocation, except the diagonal
         # (ws_prepare adds to it); Jᵀy and J u: every target
-        kg_grp, kg_tgt, kg_src = plan(k_tgt, size, np.arange(self.n) * (self.m + 1), k_src)
-        xg_grp, xg_tgt, xg_src, xg_row = plan(j_var, n_x, np.arange(n_x), j_src, j_row)
-        rg_grp, rg_tgt, rg_src, rg_col = plan(j_row, n_g, np.arange(n_g), j_src, j_var)
+        kg_grp, kg_tgt, kg_src = _plan(k_tgt, size, np.arange(self.n) * (self.m + 1), k_src)
+        xg_grp, xg_tgt, xg_src, xg_row = _plan(j_var, n_x, np.arange(n_x), j_src, j_row)
+        rg_grp, rg_tgt, rg_src, rg_col = _plan(j_row, n_g, np.arange(n_g), j_src, j_var)
         self._plans = {"layout": layout, "buf_size": off,
                        "kg_grp": kg_grp, "kg_tgt": kg_tgt, "kg_src": kg_src,
                        "xg_grp": xg_grp, "xg_tgt": xg_tgt, "xg_src": xg_src, "xg_row": xg_row,

@@ -1207,6 +1207,52 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
     }
     p->outcome = LOOP_MAX_ITER;
 }
+
+/* fast._plan_numpy in C (the same arrays): of the nt terms with targets tgt (>= 0), those
+   with a target below n; every target that has terms, and every forced one, ordered by its
+   number of terms, then by target (stable counting sorts); then the terms of each target
+   in their own order. Writes ent (the targets, n_ent of them), grp ((count, number of
+   targets) per distinct count, ascending) and, for each of na attached arrays att[a]
+   (nt each), its values at the terms in that order into out[a]; sizes = (n_ent, number of
+   groups, number of terms). count, start (n + 1) and bucket (max count + 2, at most
+   nt + 2) are scratch. */
+void plan_build(long long nt, const long long* tgt, long long n, long long nf,
+                const long long* forced, long long na, const long long** att,
+                long long** out, long long* ent, long long* grp, long long* sizes,
+                long long* count, long long* start, long long* order, long long* bucket)
+{
+    long long i, t, a, c, j, kept = 0, n_ent = 0, maxc = 0, n_grp = 0;
+    for (t = 0; t < n; ++t) count[t] = 0;
+    for (i = 0; i < nt; ++i) if (tgt[i] < n) { ++count[tgt[i]]; ++kept; }
+    start[0] = 0;
+    for (t = 0; t < n; ++t) start[t + 1] = start[t] + count[t];
+    /* the terms by target, each target's in their order (start[t] is moved along) */
+    for (i = 0; i < nt; ++i) if (tgt[i] < n) order[start[tgt[i]]++] = i;
+    for (t = n; t > 0; --t) start[t] = start[t - 1];
+    start[0] = 0;
+    /* the targets with terms or forced (count < 0 marks a forced one without terms) */
+    for (j = 0; j < nf; ++j) if (count[forced[j]] == 0) count[forced[j]] = -1;
+    for (t = 0; t < n; ++t) if (count[t] > maxc) maxc = count[t];
+    for (c = 0; c <= maxc + 1; ++c) bucket[c] = 0;
+    for (t = 0; t < n; ++t) if (count[t] != 0) ++bucket[(count[t] < 0 ? 0 : count[t]) + 1];
+    for (c = 0; c <= maxc; ++c) {
+        if (bucket[c + 1]) { grp[2 * n_grp] = c; grp[2 * n_grp + 1] = bucket[c + 1]; ++n_grp; }
+        bucket[c + 1] += bucket[c];
+    }
+    for (t = 0; t < n; ++t) if (count[t] != 0) ent[bucket[count[t] < 0 ? 0 : count[t]]++] = t;
+    n_ent = bucket[maxc];
+    for (a = 0; a < na; ++a) {
+        long long* restrict o = out[a];
+        const long long* restrict v = att[a];
+        long long k = 0, e;
+        for (e = 0; e < n_ent; ++e) {
+            long long tt = ent[e], m = count[tt] < 0 ? 0 : count[tt], b = start[tt];
+            for (j = 0; j < m; ++j) o[k++] = v[order[b + j]];
+        }
+    }
+    for (t = 0; t < nf; ++t) if (count[forced[t]] < 0) count[forced[t]] = 0;
+    sizes[0] = n_ent; sizes[1] = n_grp; sizes[2] = kept;
+}
 """
 
 _PTR_FIELDS = ("idx", "sgn", "pos_x", "pos_e", "free_idx", "diag_free", "diag_fixed",
@@ -1326,7 +1372,9 @@ def library():
             ("ws_linesearch_loop", [ctypes.POINTER(Workspace), ctypes.POINTER(LSLoop)],
              None),
             ("ws_theta_phi", [ctypes.POINTER(Workspace), _P, _P, ctypes.c_double,
-                              ctypes.c_double, _P], None)):
+                              ctypes.c_double, _P], None),
+            ("plan_build", [_L, _P, _L, _L, _P, _L, _P, _P, _P, _P, _P, _P, _P, _P, _P],
+             None)):
         f = lib.symbol(name)
         f.argtypes, f.restype = args, res
         out[name] = f
@@ -1422,3 +1470,29 @@ def fill(ws: Workspace, arrays: dict, blocks: list, sizes: dict, pivot_rel: floa
     ws.slack_move = slack_move
     ws.e_rows = ptr(np.flatnonzero(arrays["eq"]), np.int64)
     return keep
+
+
+def plan(tgt: np.ndarray, n: int, forced: np.ndarray, *attached) -> list | None:
+    """fast._plan_numpy's arrays, built in C (plan_build; ~10x faster on the ~1e5 terms of
+    a jerk NLP at N = 700), or None without the library."""
+    lib = library()
+    if lib is None:
+        return None
+    tgt = np.ascontiguousarray(tgt, dtype=np.int64)
+    forced = np.ascontiguousarray(forced, dtype=np.int64)
+    nt, na = len(tgt), len(attached)
+    att = [np.ascontiguousarray(a, dtype=np.int64) for a in attached]
+    out = [np.empty(nt, dtype=np.int64) for _ in attached]
+    att_p = (ctypes.c_void_p * max(na, 1))(*[a.ctypes.data for a in att])
+    out_p = (ctypes.c_void_p * max(na, 1))(*[o.ctypes.data for o in out])
+    ent = np.empty(n, dtype=np.int64)
+    grp = np.empty(2 * (nt + 1), dtype=np.int64)
+    sizes = np.zeros(3, dtype=np.int64)
+    count, start = np.empty(n + 1, dtype=np.int64), np.empty(n + 1, dtype=np.int64)
+    order, bucket = np.empty(max(nt, 1), dtype=np.int64), np.empty(nt + 2, dtype=np.int64)
+    lib["plan_build"](nt, tgt.ctypes.data, n, len(forced), forced.ctypes.data, na,
+                      ctypes.addressof(att_p), ctypes.addressof(out_p), ent.ctypes.data,
+                      grp.ctypes.data, sizes.ctypes.data, count.ctypes.data,
+                      start.ctypes.data, order.ctypes.data, bucket.ctypes.data)
+    n_ent, n_grp, kept = (int(x) for x in sizes)
+    return [grp[:2 * n_grp].copy(), ent[:n_ent].copy()] + [o[:kept].copy() for o in out]
