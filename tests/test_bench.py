@@ -173,7 +173,9 @@ def test_scaling_breakdown_sweeps_subprocesses(quick):
             assert all(v["iterations"] > 0 for v in b["nlp_solve"].values())
         s = rep["sweeps"][method]
         assert s["tasks"] == s["solved"] and s["total_rate"] > 0
-    assert "convex_start" in rep["breakdown"]["jerk"]["fast"]["nlp_solve"]
+    # the jerk method's own solves too (its option sets in turn: Solvers.solve_in_turn)
+    for solver in ("fast", "ipopt"):
+        assert {"convex_start", "jerk"} <= set(rep["breakdown"]["jerk"][solver]["nlp_solve"])
     assert rep["breakdown"]["convex"]["fast"]["backoff_check"] > 0
     cold, first = rep["cold_start"], rep["first_run"]
     assert cold["error"] is None and len(cold["walls"]) >= 1

@@ -261,7 +261,9 @@ class Probe:
 
 
 def _option_set(args, kwargs) -> str:
-    return "nlp_solve:" + str(kwargs.get("option_set", args[2] if len(args) > 2 else "?"))
+    """The category of a Solvers.solve_in_turn call: its first option set."""
+    tries = kwargs.get("tries", args[2] if len(args) > 2 else None)
+    return "nlp_solve:" + (str(tries[0][0]) if tries else "?")
 
 
 @contextmanager
@@ -275,7 +277,9 @@ def probing(planner: Planner):
         probe.wrap(coefficients, "evaluate", "model")
         probe.wrap(ConvexNLP, "data", "nlp_data")
         probe.wrap(JerkNLP, "data", "nlp_data")
-        probe.wrap(planner.solvers, "solve", _option_set)
+        # every solve, Solvers.solve's and the jerk method's option sets in turn, goes
+        # through solve_in_turn (wrapping solve instead missed the jerk solves)
+        probe.wrap(planner.solvers, "solve_in_turn", _option_set)
         probe.wrap(convex_planner, "check_profile", "backoff_check")
         yield probe
     finally:
