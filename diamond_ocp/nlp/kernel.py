@@ -9,6 +9,9 @@ some hundred small array operations per iteration (~1 ms at N = 200); here one c
 The data live in numpy arrays owned by fast._Run; ``Workspace`` is a C struct of pointers to
 them, filled once per solve, so that a call passes one pointer. The formulas are those of
 fast._Run (its docstrings), which keeps a numpy version of each for the tests.
+
+Once per new grid size, ``plan`` builds the gather plans of the Newton matrix's assembly
+(fast._plan_numpy's arrays, the reference of the tests) with two counting sorts.
 """
 
 from __future__ import annotations
