@@ -299,8 +299,13 @@ def plot_active_constraints(result: Result, columns=None):
 
 
 # The figures a second process draws while this one draws the others (about half of the
-# drawing time each; the command line's plots took ~1.4 s of a ~2.7 s cold solve).
-FORKED = ("path.png", "path_derivatives.png", "limits.png")
+# drawing time each; the command line's plots took ~1.4 s of a ~2.7 s cold solve). Drawn
+# and saved one after the other (battery task): path 0.38 s (its constrained layout),
+# joints 0.20, path_derivatives 0.16, limits 0.16, phase_plane 0.15, active_constraints
+# 0.14: the child's 0.58 s against 0.62 s here, where path, path_derivatives and limits
+# took 0.70 against 0.49; the cold `solve` 0.95x, paired (farm-bench, ten pairs), the
+# same files to the byte.
+FORKED = ("path.png", "joints.png")
 
 
 def save_all(result: Result, out_dir: Path) -> list[Path]:
