@@ -194,6 +194,24 @@ def by_name(limits, name: str) -> Limit | None:
     return next((lim for lim in limits if lim.name == name), None)
 
 
+def min_cols(a: np.ndarray, initial: float) -> np.ndarray:
+    """np.min(a, axis=1, initial=initial) of a (n, k) array, as k − 1 elementwise minima
+    (the same values: a minimum rounds nothing; numpy's reduction along a short axis costs
+    ~20 µs on a (200, 2) array: the MPVC's rows, the check's rows per interval)."""
+    out = np.full(a.shape[0], initial)
+    for j in range(a.shape[1]):
+        np.minimum(out, a[:, j], out=out)
+    return out
+
+
+def max_cols(a: np.ndarray, initial: float) -> np.ndarray:
+    """np.max(a, axis=1, initial=initial), as min_cols."""
+    out = np.full(a.shape[0], initial)
+    for j in range(a.shape[1]):
+        np.maximum(out, a[:, j], out=out)
+    return out
+
+
 # --- measuring a profile ---------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -272,12 +290,7 @@ class Check:
         """The largest value/bound per grid interval over the limit's rows, (n_intervals,)
         (per_interval's rows reduced; 0 where no sample fell into an interval)."""
         per = self.per_interval(limit, n_intervals)
-        out = np.zeros(n_intervals)
-        if per.shape[1]:
-            out = per[:, 0].copy()
-            for j in range(1, per.shape[1]):   # = np.max(per, axis=1), ~4x faster
-                np.maximum(out, per[:, j], out=out)
-        return out
+        return max_cols(per, -np.inf) if per.shape[1] else np.zeros(n_intervals)
 
     @cached_property
     def _by_interval(self):

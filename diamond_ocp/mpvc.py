@@ -27,28 +27,12 @@ import numpy as np
 
 from .coefficients import Coefficients
 from .errors import InfeasibleError
+from .limits import max_cols, min_cols
 
 A2_ZERO = 1e-12  # |α| below this (in the row's units) counts as a zero-inertia point (eq. 7)
 BISECTION_STEPS = 60  # halvings of b's bracket where norm rows need bisection (2^-60 relative)
 
 
-
-def _min_cols(a: np.ndarray, initial: float) -> np.ndarray:
-    """np.min(a, axis=1, initial=initial) of a (n, k) array, as k − 1 elementwise minima
-    (the same values: a minimum rounds nothing; numpy's reduction along a short axis costs
-    ~20 µs on a (200, 2) array)."""
-    out = np.full(a.shape[0], initial)
-    for j in range(a.shape[1]):
-        np.minimum(out, a[:, j], out=out)
-    return out
-
-
-def _max_cols(a: np.ndarray, initial: float) -> np.ndarray:
-    """np.max(a, axis=1, initial=initial), as _min_cols."""
-    out = np.full(a.shape[0], initial)
-    for j in range(a.shape[1]):
-        np.maximum(out, a[:, j], out=out)
-    return out
 
 @dataclass(frozen=True)
 class MPVC:
@@ -147,9 +131,9 @@ class AccelerationRows:
             dn = np.where(pos, (-self.bound - r) / alpha, -np.inf)
             # a zero-inertia row bounds b alone: no s̈ if it is broken
             broken = ~pos & (np.abs(r) > self.bound)
-            hi = np.minimum(hi, _min_cols(up, np.inf))
-            lo = np.maximum(lo, _max_cols(dn, -np.inf))
-            hi = np.where(_max_cols(broken, False) > 0, -np.inf, hi)
+            hi = np.minimum(hi, min_cols(up, np.inf))
+            lo = np.maximum(lo, max_cols(dn, -np.inf))
+            hi = np.where(max_cols(broken, False) > 0, -np.inf, hi)
             if self.u.shape[1]:
                 rr = self.w * b[:, None, None] + self.v        # (n, Q, d)
                 uu = np.sum(self.u**2, axis=2)
@@ -201,7 +185,7 @@ class AccelerationRows:
         K, E = self._half_lines()
         with np.errstate(divide="ignore", invalid="ignore"):
             ub = np.where(K > 0, E / K, np.inf)
-        b_max = _min_cols(ub, np.inf)
+        b_max = min_cols(ub, np.inf)
         static_ok = self._static(E)
         b_max = np.maximum(b_max, 0.0)
         if self.u.shape[1]:
@@ -255,7 +239,7 @@ def reachable_b(rows: AccelerationRows, grid: np.ndarray, b_cap: np.ndarray,
 def speed_b_max(c: Coefficients, limit, scale=1.0) -> np.ndarray:
     """Largest b admissible for one speed-level limit ‖g_j‖ ṡ ≤ B (eq. 11), [m²/s²], (n,)."""
     g = limit.coefficients(c)["sd"]                    # (n, m, d)
-    g2 = _max_cols(np.sum(g**2, axis=2), -np.inf)
+    g2 = max_cols(np.sum(g**2, axis=2), -np.inf)
     B = limit.bound * np.asarray(scale, dtype=float)
     with np.errstate(divide="ignore"):
         return np.where(g2 > 0, B**2 / g2, np.inf)

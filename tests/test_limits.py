@@ -199,17 +199,19 @@ def test_static_ok_alone_is_b_maxs(battery, accel_max):
 
 
 def test_column_reductions_are_numpys():
-    """mpvc's minima and maxima over a short axis, as elementwise ones: numpy's reductions
-    with an initial value, to the bit, with NaN, ±inf, one column and none."""
-    from diamond_ocp.mpvc import _max_cols, _min_cols
+    """The minima and maxima over a short axis (the MPVC's, the check's), as elementwise
+    ones: numpy's reductions with an initial value, to the bit, with NaN, ±inf, one column
+    and none."""
     rng = np.random.default_rng(2)
     for k in (0, 1, 2, 5):
         a = rng.normal(size=(50, k))
         if k:
             a[3, 0], a[7, -1], a[9, 0] = np.nan, np.inf, -np.inf
         for init in (np.inf, -np.inf, 0.0):
-            np.testing.assert_array_equal(_min_cols(a, init), np.min(a, axis=1, initial=init))
-            np.testing.assert_array_equal(_max_cols(a, init), np.max(a, axis=1, initial=init))
+            np.testing.assert_array_equal(L.min_cols(a, init),
+                                          np.min(a, axis=1, initial=init))
+            np.testing.assert_array_equal(L.max_cols(a, init),
+                                          np.max(a, axis=1, initial=init))
 
 
 def test_check_profiles_grouping_by_interval_is_the_sorted_one(battery):

@@ -1253,7 +1253,6 @@ void plan_build(long long nt, const long long* tgt, long long n, long long nf,
             for (j = 0; j < m; ++j) o[k++] = v[order[b + j]];
         }
     }
-    for (t = 0; t < nf; ++t) if (count[forced[t]] < 0) count[forced[t]] = 0;
     sizes[0] = n_ent; sizes[1] = n_grp; sizes[2] = kept;
 }
 """
