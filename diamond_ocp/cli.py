@@ -292,36 +292,42 @@ def cmd_solve(args) -> int:
     from .config import CycleOptions, load_config
     from .io import CYCLE_PLOT, check_output_dir, discard_outputs, write_outputs
     from .plan import solve
-    from .plots import PLOT_FILES
+    from .plots import PLOT_FILES, Drawer
     from .provenance import config_record, provenance
 
     out = check_output_dir(args.out or Path("out") / Path(args.config).stem)
-    try:  # whatever fails, the directory keeps no file of an earlier run
-        problem = load_config(args.config)
-        config = config_record(args.config)  # the bytes just read, hashed
-        _check_method_argument(args.method, problem)
-        method = args.method or problem.solver.method
-        with progress(f"solving ({method})") as bar, observing(problem, bar):
-            result = solve(problem, method=args.method, N=args.N)
-            cycle = None
-            if args.cycle or problem.cycle is not None:
-                from .studies.analysis import sorting_cycle
-
-                opts = problem.cycle or CycleOptions()
-                bar.label = f"solving the return move ({method})"
-                cycle = sorting_cycle(problem, opts.dwell_pick, opts.dwell_place,
-                                      method=result.method, N=args.N, loaded=result)
-    except BaseException:
-        discard_outputs(out, (*PLOT_FILES, CYCLE_PLOT))
-        raise
-    for w in result.warnings:
-        print(f"warning: {w}", file=sys.stderr)
+    # the figures' process, importing matplotlib while this one solves (plots.Drawer)
+    drawer = None if args.no_plots else Drawer.start()
     try:
-        written = write_outputs(result, out, plots=not args.no_plots, rate=args.rate,
-                                hold_last=args.hold_last, cycle=cycle,
-                                provenance=provenance(result, config))
-    except OSError as exc:
-        raise _write_error(out, exc) from None
+        try:  # whatever fails, the directory keeps no file of an earlier run
+            problem = load_config(args.config)
+            config = config_record(args.config)  # the bytes just read, hashed
+            _check_method_argument(args.method, problem)
+            method = args.method or problem.solver.method
+            with progress(f"solving ({method})") as bar, observing(problem, bar):
+                result = solve(problem, method=args.method, N=args.N)
+                cycle = None
+                if args.cycle or problem.cycle is not None:
+                    from .studies.analysis import sorting_cycle
+
+                    opts = problem.cycle or CycleOptions()
+                    bar.label = f"solving the return move ({method})"
+                    cycle = sorting_cycle(problem, opts.dwell_pick, opts.dwell_place,
+                                          method=result.method, N=args.N, loaded=result)
+        except BaseException:
+            discard_outputs(out, (*PLOT_FILES, CYCLE_PLOT))
+            raise
+        for w in result.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        try:
+            written = write_outputs(result, out, plots=not args.no_plots, rate=args.rate,
+                                    hold_last=args.hold_last, cycle=cycle,
+                                    provenance=provenance(result, config), drawer=drawer)
+        except OSError as exc:
+            raise _write_error(out, exc) from None
+    finally:
+        if drawer is not None:
+            drawer.cancel()   # nothing left to do after a draw
     lines = _summary_lines(result)
     if cycle is not None:
         lines += _cycle_lines(cycle)

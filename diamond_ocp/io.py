@@ -134,7 +134,7 @@ def check_output_dir(out_dir: str | Path) -> Path:
 def write_outputs(result: Result, out_dir: str | Path, plots: bool = True,
                   columns=None, *, rate: float | None = None, hold_last: bool = False,
                   joints: bool = True, cycle=None, provenance: dict | None = None,
-                  extra_names=()) -> list[Path]:
+                  extra_names=(), drawer=None) -> list[Path]:
     """Write a solve's files into out_dir; returns the paths written.
 
     summary.json (with ``provenance``, default provenance.provenance(result), and a
@@ -143,7 +143,8 @@ def write_outputs(result: Result, out_dir: str | Path, plots: bool = True,
     trajectory.csv (``columns``, default sampled at ``rate`` Hz, default
     output.sample_rate; ``hold_last``: a uniform grid, see export.py), joints.csv and
     joints.json (its joint columns) and cycle.csv (the analysis.Cycle ``cycle`` on the
-    uniform grid at ``rate``). Files of an earlier run that this one does not write (of
+    uniform grid at ``rate``). ``drawer``: a plots.Drawer to draw the figures. Files of an
+    earlier run that this one does not write (of
     DATA_FILES, plots.PLOT_FILES and ``extra_names``) are removed; if writing fails, so is
     every file of the run, and the exception propagates."""
     from . import export
@@ -164,20 +165,23 @@ def write_outputs(result: Result, out_dir: str | Path, plots: bool = True,
         summary["provenance"] = (make_provenance(result) if provenance is None
                                  else provenance)
         written = [write_json(out / "summary.json", summary)]
+        # the data files before the figures (a drawer may still be importing: the time is
+        # not lost), listed after them
+        data = [write_trajectory(out / "trajectory.csv", columns)]
+        if joints:
+            data.append(write_csv(out / "joints.csv", columns, export.JOINT_COLUMNS))
+            data.append(write_json(out / "joints.json",
+                                   export.joints_document(columns, rate, hold_last)))
+        if cycle is not None:
+            data.append(write_csv(out / "cycle.csv", export.cycle_columns(cycle, rate),
+                                  COLUMNS, text_column="phase"))
         if plots:
             from .plots import plot_cycle, save_all, save_figure
 
-            written += save_all(result, out)
+            written += save_all(result, out, drawer)
             if cycle is not None:
                 written.append(save_figure(plot_cycle(cycle), out / CYCLE_PLOT))
-        written.append(write_trajectory(out / "trajectory.csv", columns))
-        if joints:
-            written.append(write_csv(out / "joints.csv", columns, export.JOINT_COLUMNS))
-            written.append(write_json(out / "joints.json",
-                                      export.joints_document(columns, rate, hold_last)))
-        if cycle is not None:
-            written.append(write_csv(out / "cycle.csv", export.cycle_columns(cycle, rate),
-                                     COLUMNS, text_column="phase"))
+        written += data
     except BaseException:
         discard_outputs(out, ours)
         raise

@@ -304,15 +304,12 @@ def plot_active_constraints(result: Result, columns=None):
 # joints 0.20, path_derivatives 0.16, limits 0.16, phase_plane 0.15, active_constraints
 # 0.14: the child's 0.58 s against 0.62 s here, where path, path_derivatives and limits
 # took 0.70 against 0.49; the cold `solve` 0.95x, paired (farm-bench, ten pairs), the
-# same files to the byte.
+# same files to the byte. A Drawer splits them the same way between its two processes.
 FORKED = ("path.png", "joints.png")
 
 
-def save_all(result: Result, out_dir: Path) -> list[Path]:
-    """Write the figures of PLOT_FILES into out_dir. Without pyplot loaded (the command
-    line) on a POSIX system, a forked child draws the FORKED figures meanwhile; if it
-    fails, they are drawn here (so that their errors are this process's)."""
-    makers = {
+def _makers() -> dict:
+    return {
         "path.png": plot_path,
         "phase_plane.png": plot_phase_plane,
         "joints.png": plot_joints,
@@ -321,14 +318,25 @@ def save_all(result: Result, out_dir: Path) -> list[Path]:
         "active_constraints.png": plot_active_constraints,
     }
 
-    def save(name):
-        return save_figure(makers[name](result), Path(out_dir) / name, crop=False)
 
-    result.dense()  # computed once, before the fork: both processes draw from it
-    child = _fork_drawing(lambda: [save(n) for n in FORKED])
+def _save(result: Result, out_dir, name: str) -> Path:
+    return save_figure(_makers()[name](result), Path(out_dir) / name, crop=False)
+
+
+def save_all(result: Result, out_dir: Path, drawer: Drawer | None = None) -> list[Path]:
+    """Write the figures of PLOT_FILES into out_dir. With a ``drawer`` (Drawer.start,
+    the command line) its processes draw them all; otherwise, without pyplot loaded on a
+    POSIX system, a forked child draws the FORKED figures meanwhile. A figure a drawing
+    process did not write is drawn here (so that its errors are this process's)."""
+    result.dense()  # computed once, before the fork: every process draws from it
+    if drawer is not None:
+        drawn = drawer.draw(result, out_dir)
+        return [Path(out_dir) / n if n in drawn else _save(result, out_dir, n)
+                for n in PLOT_FILES]
+    child = _fork_drawing(lambda: [_save(result, out_dir, n) for n in FORKED])
     mine = [n for n in PLOT_FILES if child is None or n not in FORKED]
     try:
-        written = {n: save(n) for n in mine}
+        written = {n: _save(result, out_dir, n) for n in mine}
     except BaseException:  # the child stops too, before the caller removes the files
         if child is not None:
             os.kill(child, signal.SIGTERM)
@@ -338,7 +346,7 @@ def save_all(result: Result, out_dir: Path) -> list[Path]:
         _, status = os.waitpid(child, 0)
         for n in FORKED:
             written[n] = (Path(out_dir) / n if status == 0 and (Path(out_dir) / n).exists()
-                          else save(n))
+                          else _save(result, out_dir, n))
     return [written[n] for n in PLOT_FILES]
 
 
@@ -348,23 +356,128 @@ def _fork_drawing(draw):
     no fork, or the fork failed."""
     if "matplotlib.pyplot" in sys.modules or not hasattr(os, "fork"):
         return None
+    _import_drawing()
+    return _fork(draw)
+
+
+def _import_drawing() -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401 (loaded once,
     from matplotlib.figure import Figure  # noqa: F401             shared with the child)
 
+
+def _fork(run):
+    """The pid of a child that runs run() and leaves with its value as exit status where
+    that is an int, else 0 (1 where it raises), without running this process's exit code;
+    None where the fork failed."""
     sys.stdout.flush()
     sys.stderr.flush()
     try:
         pid = os.fork()
     except OSError:
         return None
-    if pid == 0:  # the child: draw, then leave without running the parent's exit code
+    if pid == 0:
         code = 1
         try:
-            draw()
-            code = 0
+            value = run()
+            code = value if isinstance(value, int) else 0
         finally:
             os._exit(code)
     return pid
+
+
+class Drawer:
+    """A process forked before the solve (the command line) that imports matplotlib
+    (~0.4 s) while this one solves, then draws save_all's figures from the Result sent to
+    it (pickled through a pipe): itself the FORKED ones, a child of its own the others
+    (the two cores). Without it the import came after the solve, on the way to the
+    first figure. It and its child are a process group of their own, so that cancel()
+    stops both (and Ctrl-C at a terminal reaches only this process)."""
+
+    def __init__(self, pid: int, fd: int):
+        self.pid, self._fd = pid, fd
+
+    @classmethod
+    def start(cls) -> Drawer | None:
+        """The drawing process, or None where there is none: pyplot loaded (its GUI state
+        is not forked), no fork, or the fork failed."""
+        if "matplotlib.pyplot" in sys.modules or not hasattr(os, "fork"):
+            return None
+        r, w = os.pipe()
+        pid = _fork(lambda: _serve(r, w))
+        os.close(r)
+        if pid is None:
+            os.close(w)
+            return None
+        try:   # here too: a cancel() before the child's own setpgid must find the group
+            os.setpgid(pid, pid)
+        except OSError:
+            pass
+        return cls(pid, w)
+
+    def draw(self, result: Result, out_dir) -> set:
+        """Send the job, wait for both processes; the names of the figures they wrote
+        (none where either failed: the caller draws those again)."""
+        import pickle
+
+        try:
+            data = pickle.dumps((result, str(out_dir)), protocol=pickle.HIGHEST_PROTOCOL)
+            with os.fdopen(self._fd, "wb") as pipe:
+                self._fd = None
+                pipe.write(data)
+        except (pickle.PicklingError, TypeError, AttributeError, OSError):
+            # a result that does not pickle, a drawer gone: the figures are drawn here
+            self.cancel()
+            return set()
+        except BaseException:
+            self.cancel()
+            raise
+        try:
+            _, status = os.waitpid(self.pid, 0)
+        except BaseException:
+            self.cancel()
+            raise
+        self.pid = None
+        if status != 0:
+            return set()
+        return {n for n in PLOT_FILES if (Path(out_dir) / n).exists()}
+
+    def cancel(self) -> None:
+        """Stop the drawing processes (SIGTERM to their group; the first is reaped here,
+        its child by init). Nothing to do after a draw."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        if self.pid is not None:
+            try:
+                os.killpg(self.pid, signal.SIGTERM)
+            except OSError:
+                os.kill(self.pid, signal.SIGTERM)
+            os.waitpid(self.pid, 0)
+            self.pid = None
+
+
+def _serve(r: int, w: int) -> int:
+    """The Drawer's process: import, read the job (nothing: a solve that failed, leave),
+    fork the second drawer, draw FORKED, wait for it; 0 where both wrote every figure."""
+    import pickle
+
+    os.close(w)
+    os.setpgid(0, 0)
+    _import_drawing()
+    with os.fdopen(r, "rb") as pipe:
+        data = pipe.read()
+    if not data:
+        return 0
+    result, out = pickle.loads(data)
+    other = _fork(lambda: [_save(result, out, n) for n in PLOT_FILES if n not in FORKED])
+    if other is None:
+        return 1
+    try:
+        for n in FORKED:
+            _save(result, out, n)
+    finally:   # never leave the other drawing behind
+        _, status = os.waitpid(other, 0)
+    return 0 if status == 0 else 1
 
 
 def _plain_log_ticks(axis, values) -> None:

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import yaml
 
 from diamond_ocp.cli import main
@@ -100,8 +101,8 @@ def test_unreachable_point_exit_2(tmp_path, capsys):
 
 
 def test_figures_drawn_by_a_failed_child_are_drawn_again(tmp_path, monkeypatch):
-    """The command line draws plots.FORKED in a forked child; where the child fails, the
-    parent draws them itself: every figure is written either way."""
+    """write_outputs without a drawer draws plots.FORKED in a forked child; where the
+    child fails, the parent draws them itself: every figure is written either way."""
     import os
 
     from diamond_ocp import load_config, plots
@@ -123,3 +124,100 @@ def test_figures_drawn_by_a_failed_child_are_drawn_again(tmp_path, monkeypatch):
     for name in plots.PLOT_FILES:
         assert (tmp_path / name).stat().st_size > 1000, name
     assert {p.name for p in written} >= set(plots.PLOT_FILES)
+
+
+def _solved_small():
+    from diamond_ocp import load_config
+    from diamond_ocp.plan import solve
+
+    return solve(load_config(BATTERY).replace(solver={"tol": None}), "convex", 40)
+
+
+def test_drawer_writes_the_figures_of_this_process(tmp_path, monkeypatch):
+    """plots.Drawer (the command line's, forked before the solve) writes every figure,
+    the same bytes as drawn in this process, and its processes are gone after."""
+    import os
+
+    from diamond_ocp import plots
+    from diamond_ocp.io import write_outputs
+
+    monkeypatch.delitem(sys.modules, "matplotlib.pyplot", raising=False)
+    drawer = plots.Drawer.start()
+    assert drawer is not None
+    pid = drawer.pid
+    r = _solved_small()
+    parent = os.getpid()
+    real = plots._save
+
+    def counted(result, out, name):   # the figures this process draws (in a file: forks)
+        if os.getpid() == parent:
+            (tmp_path / "here.txt").open("a").write(name + "\n")
+        return real(result, out, name)
+
+    monkeypatch.setattr(plots, "_save", counted)
+    write_outputs(r, tmp_path / "a", drawer=drawer)
+    assert not (tmp_path / "here.txt").exists()   # all drawn by the drawer
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
+    monkeypatch.setattr(plots, "_fork", lambda run: None)   # no child: all drawn here
+    write_outputs(r, tmp_path / "b")
+    assert len((tmp_path / "here.txt").read_text().split()) == len(plots.PLOT_FILES)
+    for name in plots.PLOT_FILES:
+        a, b = ((tmp_path / d / name).read_bytes() for d in ("a", "b"))
+        assert len(a) > 1000 and a == b, name
+
+
+def test_figures_a_failed_drawer_left_are_drawn_here(tmp_path, monkeypatch):
+    """A figure failing in the drawer's second process: this process draws the figures
+    again (stale files of an earlier run are never taken for the drawer's)."""
+    import os
+
+    from diamond_ocp import plots
+    from diamond_ocp.io import write_outputs
+
+    monkeypatch.delitem(sys.modules, "matplotlib.pyplot", raising=False)
+    (tmp_path / "limits.png").write_bytes(b"stale")
+    parent = os.getpid()
+    real = plots.save_figure
+
+    def failing(fig, path, **kw):
+        if os.getpid() != parent and path.name == "limits.png":
+            raise RuntimeError("drawer failure")
+        return real(fig, path, **kw)
+
+    monkeypatch.setattr(plots, "save_figure", failing)
+    drawer = plots.Drawer.start()
+    write_outputs(_solved_small(), tmp_path, drawer=drawer)
+    for name in plots.PLOT_FILES:
+        assert (tmp_path / name).stat().st_size > 1000, name
+
+
+def test_a_cancelled_drawer_leaves_no_process_and_no_file(tmp_path, monkeypatch):
+    """A solve that fails before its figures: the drawer stops (cancel) and is reaped;
+    the command line's exit status 2 with no file."""
+    import os
+
+    from diamond_ocp import plots
+
+    monkeypatch.delitem(sys.modules, "matplotlib.pyplot", raising=False)
+    drawer = plots.Drawer.start()
+    pid = drawer.pid
+    drawer.cancel()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
+    drawer.cancel()   # again: nothing to do
+    started = []
+    real = plots.Drawer.start
+
+    def start():
+        d = real()
+        started.append(d.pid)
+        return d
+
+    monkeypatch.setattr(plots.Drawer, "start", staticmethod(start))
+    cfg = write_config(tmp_path, lambda d: d["limits"].update(tau_max=-1.0))
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "out")]) == 2
+    out = tmp_path / "out"
+    assert started and not (out.exists() and any(out.iterdir()))
+    with pytest.raises(ChildProcessError):
+        os.waitpid(started[0], os.WNOHANG)
