@@ -2,6 +2,8 @@
 same optimum on the same NLPs, its Newton steps against Ipopt's own derivatives, its
 failures falling back to Ipopt, infeasible tasks reported as such."""
 
+import ctypes
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -371,13 +373,25 @@ def test_band_cases_agree_with_the_numpy_reference(m):
 
 def test_a_reused_frame_gives_the_same_bits_as_a_fresh_one(battery):
     """Runs on one structure reuse its arrays and C workspace (fast._Frame): a task solved
-    after others gives the same bits as in a new planner, convex and jerk."""
+    after others gives the same bits as in a new planner, convex and jerk, also with the
+    arrays that _Frame.zero leaves (the matrix factor, the block buffers and scratch)
+    filled with NaN in between: every run writes them before it reads them."""
     p = fixed(battery)
     place = [p.path.place[0] - 0.03, p.path.place[1]]
     for method in ("convex", "jerk"):
         fresh = Planner(p, cache=0).plan(place=place, method=method)
         planner = Planner(p, cache=0)
         planner.plan(method=method)
+        frames = [fr for kkt in planner.solvers.fast._kkts.values()
+                  for pool in kkt.frames.values() for fr in pool]
+        assert frames
+        for fr in frames:
+            fr.a["A"].fill(np.nan)
+            fr.buf.fill(np.nan)
+            for blk in fr.blocks:
+                for k in ("Drow", "zb", "rows", "lam", "gob", "fob"):
+                    if blk[k] is not None:
+                        blk[k].fill(np.nan)
         again = planner.plan(place=place, method=method)
         assert again.traversal_time == fresh.traversal_time, method
         assert again.iterations == fresh.iterations, method
@@ -426,6 +440,46 @@ def test_the_c_gather_plans_are_numpys(battery, monkeypatch):
     for args, got in calls:
         for x, y in zip(got, F._plan_numpy(*args)):
             np.testing.assert_array_equal(x, y)
+
+
+def test_the_c_row_maxima_are_scale_froms(battery, monkeypatch):
+    """_Run._scale takes each row's largest |J| from ws_row_max (C): the row maxima of
+    _Eval.scale_from's numpy reductions bit for bit, so the same scaling, on the convex
+    start's NLP and the jerk NLP; a NaN in the Jacobian stays a NaN, as in
+    np.maximum."""
+    from diamond_ocp.nlp import kernel as K
+    checked = []
+    real = F._Run._scale
+
+    def numpy_rows(ev, jac):
+        want = np.zeros(ev.n_g)
+        for it, J in zip(ev.blocks.items, jac):
+            order, starts, rows = it["row_groups"]
+            want[rows] = np.maximum.reduceat(np.abs(J).ravel()[order], starts)
+        return want
+
+    def scale(self, ev):
+        real(self, ev)
+        jac = [blk["J"] for blk in self.blocks]   # still the unscaled evaluation's
+        ref = F._Eval(ev.blocks, ev._p, ev.band)
+        ref.scale_from(self.a["grad"], jac)
+        assert ref.d_f == ev.d_f and ref.d_g.tobytes() == ev.d_g.tobytes()
+        for nan in (False, True):
+            keep = jac[0][0, 0]
+            if nan:
+                jac[0][0, 0] = np.nan
+            rmax = np.empty(ev.n_g)
+            K.library()["ws_row_max"](ctypes.byref(self.ws), rmax.ctypes.data)
+            want = numpy_rows(ev, jac)
+            jac[0][0, 0] = keep
+            assert np.isnan(rmax).sum() == nan and np.any(rmax > 0)
+            assert rmax.tobytes() == want.tobytes()
+        checked.append(1)
+
+    monkeypatch.setattr(F._Run, "_scale", scale)
+    p = fixed(battery)
+    Planner(p, cache=0).solve(p, "jerk")
+    assert len(checked) >= 2
 
 
 def test_the_c_least_squares_multipliers_are_numpys(battery, monkeypatch):

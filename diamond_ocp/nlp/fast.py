@@ -420,14 +420,19 @@ class _Eval:
     def scale_from(self, grad, jac):
         """Scale f and every row of g from their unscaled gradient ∇f and Jacobian values
         per block (n, nnz)."""
-        gmax = float(np.max(np.abs(grad), initial=0.0))
-        d_f = min(1.0, SCALING_GRADIENT / gmax) if gmax > 0 else 1.0
         rmax = np.zeros(self.n_g)
         for it, J in zip(self.blocks.items, jac):
             # the largest |J| of each of the block's rows (no other block has them), from
             # the Jacobian entries grouped by row once per structure
             order, starts, rows = it["row_groups"]
             rmax[rows] = np.maximum.reduceat(np.abs(J).ravel()[order], starts)
+        self.scale_from_rows(grad, rmax)
+
+    def scale_from_rows(self, grad, rmax):
+        """scale_from with the largest |J| of each row given (rmax, n_g; kernel.py's
+        ws_row_max)."""
+        gmax = float(np.max(np.abs(grad), initial=0.0))
+        d_f = min(1.0, SCALING_GRADIENT / gmax) if gmax > 0 else 1.0
         d_g = np.where(rmax > SCALING_GRADIENT, SCALING_GRADIENT / np.maximum(rmax, 1e-300),
                        1.0)
         self.set_scale(d_f, d_g)
@@ -667,8 +672,9 @@ class _Frame:
     """What a run on one structure and bound pattern allocates: the state and scratch
     arrays, the block buffers and the C workspace pointing at them (kernel.fill), built
     once. A run takes a frame from its solver's pool (FastSolver.frame) and gives it back
-    at its end, so two runs at the same time never share one; every array is zeroed when it
-    is taken, so a run starts from the same numbers as with fresh arrays. Pointing the
+    at its end, so two runs at the same time never share one; its state arrays are zeroed
+    when it is taken, so a run starts from the same numbers as with fresh arrays (the
+    arrays every run writes before it reads them stay as they are: _WRITTEN_FIRST). Pointing the
     workspace at ~50 arrays and planning the blocks cost ~0.6 ms a run at N = 200."""
 
     def __init__(self, kkt, ev, idx, sgn, fixed):
@@ -731,9 +737,6 @@ class _Frame:
                             REFINE_TOL, SLACK_MOVE)
         self.ls = None   # the line-search C loop's scratch (_iterate_c_ls), made on first use
         self._ones = None   # set_data's unit scaling, made on first use
-        self._scratch = [self.buf] + [blk[k] for blk in self.blocks
-                                      for k in ("Drow", "zb", "rows", "lam", "gob", "fob")
-                                      if blk[k] is not None]
 
     @staticmethod
     def key_of(idx, sgn) -> tuple:
@@ -741,12 +744,22 @@ class _Frame:
         same bound terms."""
         return idx.tobytes(), sgn.tobytes()
 
+    # what zero() leaves: the Newton matrix K (its entries off the gather plan stay the 0
+    # of the allocation, those on it are assigned by every assembly, before the diagonal is
+    # added to), its factor A (floor_copy copies all of K into it before every
+    # factorisation); the value buffer (the block J and H, written by each evaluation
+    # before an assembly reads them, H zeroed by the least squares' assembly, which has
+    # none; the pair products written by each assembly) and the blocks' scratch (the
+    # gathered unknowns and multipliers, the functions' outputs, the row weights: written
+    # where they are used) are not in ``a``. About half of a frame's numbers: ~0.2 ms of
+    # a new jerk task at N = 200, the same bits (tests/test_fast.py)
+    _WRITTEN_FIRST = ("K", "A")
+
     def zero(self) -> None:
-        for arr in self.a.values():
-            arr.fill(0.0)
+        for name, arr in self.a.items():
+            if name not in self._WRITTEN_FIRST:
+                arr.fill(0.0)
         self.bnd.fill(0.0)
-        for arr in self._scratch:
-            arr.fill(0.0)
 
     def set_data(self, ev, unscaled: bool = False) -> list:
         """The workspace pointed at this run's parameters and scaling (ev), or with
@@ -842,7 +855,9 @@ class _Run:
                                      a["g"].ctypes.data, ctypes.byref(self._f), 1, 0)
         if flag:
             raise _Failure(MSG_BLOCK.format(flag), a["v"][:self.n_x], -1)
-        ev.scale_from(a["grad"], [blk["J"] for blk in self.blocks])
+        rmax = np.empty(ev.n_g)   # ev.scale_from's row maxima, in C (~0.15 ms a jerk run)
+        self.C["ws_row_max"](ctypes.byref(self.ws), rmax.ctypes.data)
+        ev.scale_from_rows(a["grad"], rmax)
         # where every factor is 1 (the convex NLP's rows come in units of their bounds: on
         # every test task), this evaluation is the scaled problem's, bit for bit: the start
         # takes g, ∇f and J from it instead of evaluating again (~40 µs at N = 200)

@@ -613,6 +613,24 @@ int ws_ls_multipliers(WS* s, double* y_out)
     return 0;
 }
 
+/* the largest |J| of every row of g from the block Jacobian values: the rmax of
+   fast._Eval.scale_from (np.maximum.reduceat over each row's entries: a maximum, the same
+   in any order; a NaN stays, as np.maximum's does); rows without entries 0 */
+void ws_row_max(WS* s, double* rmax)
+{
+    long long b, k;
+    memset(rmax, 0, s->n_g * sizeof(double));
+    for (b = 0; b < s->nb; ++b) {
+        const long long* restrict jr = s->J_row[b];
+        const double* restrict J = s->J[b];
+        long long n = s->ncopy[b] * s->nnzJ[b];
+        for (k = 0; k < n; ++k) {
+            double a = fabs(J[k]), m = rmax[jr[k]];
+            rmax[jr[k]] = (a > m || a != a) ? a : m;
+        }
+    }
+}
+
 /* the constraint residuals: g_E - b_E, g_I - s, 0 elsewhere (into out) */
 void ws_residual(WS* s, const double* v, const double* g, double* out)
 {
@@ -1357,6 +1375,7 @@ def library():
                             ctypes.POINTER(_L)], ctypes.c_int),
             ("ws_direction", [ctypes.POINTER(Workspace), ctypes.c_int], None),
             ("ws_residual", [ctypes.POINTER(Workspace), _P, _P, _P], None),
+            ("ws_row_max", [ctypes.POINTER(Workspace), _P], None),
             ("ws_alphas", [ctypes.POINTER(Workspace), ctypes.c_double,
                            ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_double)],
              None),
