@@ -9,6 +9,7 @@ from the export rate.
 from __future__ import annotations
 
 import os
+import pickle
 import signal
 import sys
 from pathlib import Path
@@ -417,8 +418,6 @@ class Drawer:
     def draw(self, result: Result, out_dir) -> set:
         """Send the job, wait for both processes; the names of the figures they wrote
         (none where either failed: the caller draws those again)."""
-        import pickle
-
         try:
             data = pickle.dumps((result, str(out_dir)), protocol=pickle.HIGHEST_PROTOCOL)
             with os.fdopen(self._fd, "wb") as pipe:
@@ -459,8 +458,6 @@ class Drawer:
 def _serve(r: int, w: int) -> int:
     """The Drawer's process: import, read the job (nothing: a solve that failed, leave),
     fork the second drawer, draw FORKED, wait for it; 0 where both wrote every figure."""
-    import pickle
-
     os.close(w)
     os.setpgid(0, 0)
     _import_drawing()
