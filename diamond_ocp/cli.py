@@ -70,7 +70,8 @@ class _Progress:
     """The elapsed time of a long solve on stderr, from a timer thread: nothing before
     PROGRESS_DELAY; then a line every PROGRESS_EVERY, or on a terminal one line updated in
     place and erased at the end, with the NLP solve under way, its iteration and objective
-    (``observe``, the Solvers' observer). ``label`` may change while it runs."""
+    (the Solvers' observer: ``observe`` for every solve, ``watch`` for the fast solver's C
+    loops, read when the line is written). ``label`` may change while it runs."""
 
     _NLP = {"convex": "convex NLP", "convex_start": "convex start", "jerk": "jerk NLP",
             "jerk_fallback": "jerk NLP"}
@@ -106,12 +107,21 @@ class _Progress:
                 return
 
     def observe(self, solver, option_set, n, iteration, objective) -> None:
-        self.state = (solver, option_set, n, iteration, objective)
+        self.state = (solver, option_set, n, iteration, objective, None)
+
+    __call__ = observe   # the Solvers' observer is this object (it has watch)
+
+    def watch(self, solver, option_set, n, reader) -> None:
+        """The fast solver's C loop under way: its iteration and objective from reader()
+        when the line is written (Solvers' observer protocol)."""
+        self.state = (solver, option_set, n, -1, None, reader)
 
     def _doing(self) -> str:
         if self.state is None:
             return ""
-        solver, option_set, n, it, f = self.state
+        solver, option_set, n, it, f, reader = self.state
+        if reader is not None:
+            it, f = reader()
         what = f", {self._NLP.get(option_set, option_set)} on {n} intervals ({solver}"
         if it < 0:
             return what + ")"
@@ -148,7 +158,7 @@ def observing(problem, bar):
     from .plan import shared_planner
 
     solvers = shared_planner(problem.solver.nlp_solver).solvers
-    solvers.observer = bar.observe
+    solvers.observer = bar
     try:
         yield
     finally:

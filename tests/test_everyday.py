@@ -562,23 +562,34 @@ def test_progress_on_a_terminal_is_one_line_erased_at_the_end(monkeypatch):
 def test_progress_names_the_nlp_its_iteration_and_objective(tmp_path, capsys, monkeypatch,
                                                             quick):
     """A long solve's progress line says which NLP runs, on how many intervals, with which
-    solver, at which iteration and objective (the fast solver's iterations slowed down)."""
+    solver, at which iteration and objective. The fast solver's iterations stay in its C
+    loop (not one in Python): the line reads them from the loop (here after each loop,
+    slowed down there, with the loop's last ones)."""
     import time
 
     from diamond_ocp.nlp import fast as F
 
-    real = F._Run.step
+    real_end, real_python = F._Run._loop_end, F._Run._iterate_python
+    in_python = []
 
-    def slow_step(self, *args, **kwargs):
-        time.sleep(0.01)
-        return real(self, *args, **kwargs)
+    def slow_end(self, *args, **kwargs):
+        time.sleep(0.15)
+        return real_end(self, *args, **kwargs)
 
-    monkeypatch.setattr(F._Run, "step", slow_step)
+    def python(self):
+        in_python.append(1)
+        return real_python(self)
+
+    monkeypatch.setattr(F._Run, "_loop_end", slow_end)
+    monkeypatch.setattr(F._Run, "_iterate_python", python)
     monkeypatch.setattr(cli, "PROGRESS_DELAY", 0.05)
     monkeypatch.setattr(cli, "PROGRESS_EVERY", 0.05)
     assert main(["solve", str(quick), "--no-plots", "--out", str(tmp_path / "o")]) == 0
     err = capsys.readouterr().err
-    assert re.search(r"solving \(convex\): \d+ s elapsed, convex (NLP|start) on \d+ "
-                     r"intervals \(fast, iteration \d+, objective [0-9.e+-]+ s\)", err), err
+    found = re.findall(r"solving \(convex\): \d+ s elapsed, convex (?:NLP|start) on \d+ "
+                       r"intervals \(fast, iteration (\d+), objective ([0-9.e+-]+) s\)", err)
+    assert found, err
+    assert all(int(it) > 0 and 0.05 < float(f) < 10 for it, f in found), found
+    assert not in_python
     # the observer is detached after the solve
     assert plan.shared_planner().solvers.observer is None

@@ -442,6 +442,38 @@ def test_the_c_gather_plans_are_numpys(battery, monkeypatch):
             np.testing.assert_array_equal(x, y)
 
 
+def test_a_watching_observer_keeps_the_c_loop_and_reads_it(battery):
+    """An observer with watch(reader) leaves the iterations in C (the same bits as without
+    an observer, none in Python) and is given a reader of the loop's iteration and
+    objective: after the run, the solve's own (convex and line-search modes). A plain
+    callable is called at every iteration (the Python loop)."""
+
+    class Watch:
+        def __init__(self):
+            self.readers = []
+
+        def __call__(self, iteration, objective):
+            raise AssertionError("called per iteration: the Python loop ran")
+
+        def watch(self, reader):
+            self.readers.append(reader)
+
+    for method, option_set in (("convex", "convex"), ("jerk", "jerk")):
+        nlp, data = captured_nlp(fixed(battery), method, option_set)
+        plain = F.FastSolver().solve(nlp, data, option_set)
+        w = Watch()
+        watched = F.FastSolver().solve(nlp, data, option_set, observer=w)
+        assert watched.status.ok and watched.iterations == plain.iterations
+        assert watched.x.tobytes() == plain.x.tobytes()
+        assert len(w.readers) == 1
+        assert w.readers[0]() == (watched.iterations, watched.f)
+        calls = []   # a plain callable: every iteration, in Python, the same bits
+        called = F.FastSolver().solve(nlp, data, option_set,
+                                      observer=lambda it, f, c=calls: c.append(it))
+        assert called.x.tobytes() == plain.x.tobytes()
+        assert calls == list(range(plain.iterations + 1))
+
+
 def test_the_c_row_maxima_are_scale_froms(battery, monkeypatch):
     """_Run._scale takes each row's largest |J| from ws_row_max (C): the row maxima of
     _Eval.scale_from's numpy reductions bit for bit, so the same scaling, on the convex

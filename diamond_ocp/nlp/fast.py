@@ -547,7 +547,10 @@ class FastSolver:
         """Solve; warm: None, or the solution of the same task data.x0 comes from (a
         Solution on this grid, a warm.WarmPoint or a Result moved onto it): the solve then
         starts warm (WARM_PUSH, WARM_MU, WARM_MU_BARRIER), and where that fails, cold;
-        observer: None or observer(iteration, objective), called every iteration."""
+        observer: None or observer(iteration, objective), called every iteration (the
+        iterations then run in Python, _Run._iterate_python); an observer with a method
+        watch(reader) is given reader() -> (iteration, objective) of each run's C loop
+        instead, to read from another thread while the loop runs."""
         t0 = time.perf_counter()
         mode = MODES[option_set]
         blocks = self._structure(nlp)
@@ -1099,7 +1102,7 @@ class _Run:
 
     def _iterate(self):
         self.start()
-        if self.observer is None and self.c_loop:
+        if self.c_loop and (self.observer is None or hasattr(self.observer, "watch")):
             if self.mode["mehrotra"]:
                 return self._iterate_c()
             return self._iterate_c_ls()
@@ -1197,8 +1200,17 @@ class _Run:
                    delta_w_max=DELTA_W_MAX, delta_c=DELTA_C, max_iter=self.max_iter,
                    acceptable_iter=ACCEPTABLE_ITER, best_x=best_x.ctypes.data,
                    best_y=best_y.ctypes.data, best_w=best_w.ctypes.data, f=self.f)
+        self._watch(p)
         self.C["ws_mehrotra_loop"](ctypes.byref(self.ws), ctypes.byref(p))
         return self._loop_end(p, best_x, best_y, best_w)
+
+    def _watch(self, p) -> None:
+        """The observer's reader of the C loop p (kernel.Loop or LSLoop, which writes its
+        iteration and objective at the top of every iteration; ctypes lets the other
+        threads run during the call), if it watches."""
+        if self.observer is not None:
+            d_f = self.ev.d_f
+            self.observer.watch(lambda: (int(p.it), float(p.f) / d_f))
 
     def _loop_end(self, p, best_x, best_y, best_w):
         """The outcome of a C loop (p: its kernel.Loop or kernel.LSLoop after the call), as
@@ -1257,6 +1269,7 @@ class _Run:
                      filt_cap=len(ls["filt"]) // 2, f=self.f,
                      **{k: ls[k].ctypes.data for k in ("v_t", "g_t", "r", "q", "sdv", "sdy",
                                                        "sdw", "filt", "gx")})
+        self._watch(p)
         self.C["ws_linesearch_loop"](ctypes.byref(self.ws), ctypes.byref(p))
         self.ls_counts = {k: getattr(p, k) for k in _LS_COUNTS}
         return self._loop_end(p, best_x, best_y, best_w)

@@ -20,8 +20,11 @@ class Solvers:
     nlp_solver: "fast" (the structure-exploiting solver, falling back to Ipopt wherever it
     does not converge) or "ipopt". observer: None, or a callable told of every solve and of
     the fast solver's iterations, observer(solver, option_set, n_intervals, iteration,
-    objective) (iteration -1 and objective None at the start of a solve; the command line's
-    progress line)."""
+    objective) (iteration -1 and objective None at the start of a solve). Where it also has
+    a method watch(solver, option_set, n_intervals, reader), the fast solver's iterations
+    stay in its C loop, and watch is given reader() -> (iteration, objective) of the loop
+    under way instead, to read from another thread (the command line's progress line:
+    with a call per iteration the iterations run in Python, 5-15 % slower)."""
 
     def __init__(self, nlp_solver: str = "fast", ipopt: IpoptSolver | None = None,
                  fast=None):
@@ -80,7 +83,7 @@ class Solvers:
                     watch("fast", option_set, n, -1, None)
                 sol = self.fast.solve(nlp, data, option_set, max_iter, warm,
                                       observer=None if watch is None else
-                                      (lambda it, f, o=option_set: watch("fast", o, n, it, f)))
+                                      _FastObserver(watch, option_set, n))
                 attempts.append((sol.solver, sol.message, sol.iterations))
                 if sol.status.ok:
                     return sol, attempts
@@ -96,3 +99,20 @@ class Solvers:
             if sol.status.ok:
                 break
         return sol, attempts
+
+
+class _FastObserver:
+    """The Solvers' observer as one fast solve's: called with (iteration, objective) where
+    the iterations run in Python; with a watch(reader) method (FastSolver.solve: the
+    iterations then stay in C) where the Solvers' observer has one."""
+
+    def __init__(self, observer, option_set: str, n: int):
+        self.observer, self.option_set, self.n = observer, option_set, n
+        if hasattr(observer, "watch"):
+            self.watch = self._watch
+
+    def __call__(self, iteration, objective) -> None:
+        self.observer("fast", self.option_set, self.n, iteration, objective)
+
+    def _watch(self, reader) -> None:
+        self.observer.watch("fast", self.option_set, self.n, reader)
