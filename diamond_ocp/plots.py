@@ -391,8 +391,11 @@ class Drawer:
     (~0.4 s) while this one solves, then draws save_all's figures from the Result sent to
     it (pickled through a pipe): itself the FORKED ones, a child of its own the others
     (the two cores). Without it the import came after the solve, on the way to the
-    first figure. It and its child are a process group of their own, so that cancel()
-    stops both (and Ctrl-C at a terminal reaches only this process)."""
+    first figure. They stay in the caller's process group (a group of their own would be
+    stopped by a terminal with ``tostop`` as soon as matplotlib writes a warning, and this
+    process would wait for ever): cancel()'s SIGTERM makes the drawer stop its child and
+    wait for it, each removing its unfinished file (save_figure), before it exits; Ctrl-C
+    reaches all three."""
 
     def __init__(self, pid: int, fd: int):
         self.pid, self._fd = pid, fd
@@ -409,10 +412,6 @@ class Drawer:
         if pid is None:
             os.close(w)
             return None
-        try:   # here too: a cancel() before the child's own setpgid must find the group
-            os.setpgid(pid, pid)
-        except OSError:
-            pass
         return cls(pid, w)
 
     def draw(self, result: Result, out_dir) -> set:
@@ -441,32 +440,51 @@ class Drawer:
         return {n for n in PLOT_FILES if (Path(out_dir) / n).exists()}
 
     def cancel(self) -> None:
-        """Stop the drawing processes (SIGTERM to their group; the first is reaped here,
-        its child by init). Nothing to do after a draw."""
+        """Stop the drawing processes: once this returns, neither writes a file (the
+        drawer stops its child and waits for it: _serve). Nothing to do after a draw."""
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
         if self.pid is not None:
             try:
-                os.killpg(self.pid, signal.SIGTERM)
-            except OSError:
                 os.kill(self.pid, signal.SIGTERM)
+            except OSError:
+                pass
             os.waitpid(self.pid, 0)
             self.pid = None
 
 
 def _serve(r: int, w: int) -> int:
     """The Drawer's process: import, read the job (nothing: a solve that failed, leave),
-    fork the second drawer, draw FORKED, wait for it; 0 where both wrote every figure."""
+    fork the second drawer, draw FORKED, wait for it; 0 where both wrote every figure. On
+    SIGTERM (Drawer.cancel) each process leaves through SystemExit, so that save_figure
+    removes its unfinished file, this one after stopping the other and waiting for it."""
     os.close(w)
-    os.setpgid(0, 0)
+    others: list = []
+
+    def stop(signum, frame):
+        for pid in others:
+            try:
+                os.kill(pid, signal.SIGTERM)
+                os.waitpid(pid, 0)
+            except OSError:
+                pass
+        raise SystemExit(1)
+
+    signal.signal(signal.SIGTERM, stop)   # the other inherits it, with no others
     _import_drawing()
     with os.fdopen(r, "rb") as pipe:
         data = pipe.read()
     if not data:
         return 0
     result, out = pickle.loads(data)
-    other = _fork(lambda: [_save(result, out, n) for n in PLOT_FILES if n not in FORKED])
+    # SIGTERM held until the other is in the list (it starts with none pending)
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+    other = _fork(lambda: (signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM}),
+                           [_save(result, out, n) for n in PLOT_FILES if n not in FORKED]))
+    if other is not None:
+        others.append(other)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     if other is None:
         return 1
     try:
@@ -474,6 +492,7 @@ def _serve(r: int, w: int) -> int:
             _save(result, out, n)
     finally:   # never leave the other drawing behind
         _, status = os.waitpid(other, 0)
+        others.clear()
     return 0 if status == 0 else 1
 
 

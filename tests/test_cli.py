@@ -192,6 +192,48 @@ def test_figures_a_failed_drawer_left_are_drawn_here(tmp_path, monkeypatch):
         assert (tmp_path / name).stat().st_size > 1000, name
 
 
+def test_a_drawer_cancelled_while_it_draws_stops_both_processes(tmp_path, monkeypatch):
+    """cancel() while both drawing processes are at their figures: both stopped and
+    reaped when it returns (the drawer waits for its child), no figure written."""
+    import os
+    import pickle
+    import time
+
+    from diamond_ocp import plots
+
+    monkeypatch.delitem(sys.modules, "matplotlib.pyplot", raising=False)
+    parent = os.getpid()
+    real = plots._save
+
+    def slow(result, out, name):
+        if os.getpid() != parent:
+            (tmp_path / f"pid{os.getpid()}").write_text(name)
+            time.sleep(30)
+        return real(result, out, name)
+
+    monkeypatch.setattr(plots, "_save", slow)
+    r = _solved_small()
+    r.dense()
+    out = tmp_path / "out"
+    out.mkdir()
+    drawer = plots.Drawer.start()
+    with os.fdopen(drawer._fd, "wb") as pipe:   # the job, as Drawer.draw sends it
+        drawer._fd = None
+        pipe.write(pickle.dumps((r, str(out))))
+    pids = []
+    for _ in range(600):   # both at a figure (the drawer imports matplotlib first)
+        pids = [int(p.name[3:]) for p in tmp_path.glob("pid*")]
+        if len(pids) == 2:
+            break
+        time.sleep(0.05)
+    assert len(pids) == 2 and drawer.pid in pids
+    drawer.cancel()
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert list(out.iterdir()) == []
+
+
 def test_a_cancelled_drawer_leaves_no_process_and_no_file(tmp_path, monkeypatch):
     """A solve that fails before its figures: the drawer stops (cancel) and is reaped;
     the command line's exit status 2 with no file."""
