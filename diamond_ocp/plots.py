@@ -355,10 +355,16 @@ def _fork_drawing(draw):
     """The pid of a child process that runs draw() and exits (0 on success), or None where
     no child is used: pyplot loaded (a notebook or session: its GUI state is not forked),
     no fork, or the fork failed."""
-    if "matplotlib.pyplot" in sys.modules or not hasattr(os, "fork"):
+    if not _may_fork():
         return None
     _import_drawing()
     return _fork(draw)
+
+
+def _may_fork() -> bool:
+    """Drawing in a forked process is possible: fork exists and pyplot is not loaded (a
+    notebook or session: its GUI state is not forked)."""
+    return "matplotlib.pyplot" not in sys.modules and hasattr(os, "fork")
 
 
 def _import_drawing() -> None:
@@ -404,7 +410,7 @@ class Drawer:
     def start(cls) -> Drawer | None:
         """The drawing process, or None where there is none: pyplot loaded (its GUI state
         is not forked), no fork, or the fork failed."""
-        if "matplotlib.pyplot" in sys.modules or not hasattr(os, "fork"):
+        if not _may_fork():
             return None
         r, w = os.pipe()
         pid = _fork(lambda: _serve(r, w))

@@ -151,7 +151,8 @@ def test_drawer_writes_the_figures_of_this_process(tmp_path, monkeypatch):
 
     def counted(result, out, name):   # the figures this process draws (in a file: forks)
         if os.getpid() == parent:
-            (tmp_path / "here.txt").open("a").write(name + "\n")
+            with (tmp_path / "here.txt").open("a") as fh:
+                fh.write(name + "\n")
         return real(result, out, name)
 
     monkeypatch.setattr(plots, "_save", counted)

@@ -676,8 +676,8 @@ class _Frame:
     arrays, the block buffers and the C workspace pointing at them (kernel.fill), built
     once. A run takes a frame from its solver's pool (FastSolver.frame) and gives it back
     at its end, so two runs at the same time never share one; its state arrays are zeroed
-    when it is taken, so a run starts from the same numbers as with fresh arrays (the
-    arrays every run writes before it reads them stay as they are: _WRITTEN_FIRST). Pointing the
+    when it is taken, so a run starts from the same numbers as with fresh arrays (those
+    every run writes before it reads them are left as they are: zero). Pointing the
     workspace at ~50 arrays and planning the blocks cost ~0.6 ms a run at N = 200."""
 
     def __init__(self, kkt, ev, idx, sgn, fixed):
@@ -747,15 +747,16 @@ class _Frame:
         same bound terms."""
         return idx.tobytes(), sgn.tobytes()
 
-    # what zero() leaves: the Newton matrix K (its entries off the gather plan stay the 0
-    # of the allocation, those on it are assigned by every assembly, before the diagonal is
-    # added to), its factor A (floor_copy copies all of K into it before every
-    # factorisation); the value buffer (the block J and H, written by each evaluation
+    # what zero() leaves as it is, because every run writes it before it reads it: the
+    # Newton matrix K (its entries off the gather plan stay the 0 of the allocation, those
+    # on it are assigned by every assembly before the diagonal is added to) and its factor
+    # A (floor_copy copies all of K into it before every factorisation), both in ``a``;
+    # and, outside ``a``, the value buffer (the block J and H, written by each evaluation
     # before an assembly reads them, H zeroed by the least squares' assembly, which has
-    # none; the pair products written by each assembly) and the blocks' scratch (the
-    # gathered unknowns and multipliers, the functions' outputs, the row weights: written
-    # where they are used) are not in ``a``. About half of a frame's numbers: ~0.2 ms of
-    # a new jerk task at N = 200, the same bits (tests/test_fast.py)
+    # none; the pair products written by each assembly) and the blocks' scratch (gathered
+    # unknowns and multipliers, the functions' outputs, the row weights). About half of a
+    # frame's numbers: ~0.2 ms of a new jerk task at N = 200, the same bits
+    # (tests/test_fast.py fills them with NaN between runs)
     _WRITTEN_FIRST = ("K", "A")
 
     def zero(self) -> None:
