@@ -55,6 +55,7 @@ class Result:
     nlp_solver: str = ""
     warnings: tuple = ()
     _checked: Any = field(default=None, repr=False)  # (profile, Check) the planner measured
+    _nlp_profile: Any = field(default=None, repr=False)  # before the back-off (nlp_profile)
 
     @property
     def problem(self):
@@ -64,6 +65,13 @@ class Result:
     def limits(self):
         """The limits the problem sets (limits.Limit objects)."""
         return active_limits(self.problem.limits)
+
+    @property
+    def nlp_profile(self):
+        """The profile of the NLP's own optimum on this grid, before the convex back-off
+        moved bounds in (the profile itself where none did): the error estimate of the
+        refinement compares these, and counts the back-off's cost apart (refine.py)."""
+        return self.profile if self._nlp_profile is None else self._nlp_profile
 
     @property
     def impulsive_jerk(self) -> bool:
@@ -270,11 +278,13 @@ def verify_density(n_intervals: int) -> int:
 
 
 def finish(method: str, N: int, status: Status, profile, dyn, t0: float, *, message: str,
-           iterations: int, enforced, nlp_solver: str = "", checked=None, **info) -> Result:
+           iterations: int, enforced, nlp_solver: str = "", checked=None, nlp_profile=None,
+           **info) -> Result:
     """The Result of a solve started at perf_counter() t0; raises InfeasibleError or
     SolverError (with the Result attached) unless the status is ok. checked: the planner's
     own verification-grade Check of this profile (every limit at verify_density, no extra
-    points), which Result.verification then reuses."""
+    points), which Result.verification then reuses; nlp_profile: the NLP's optimum before
+    a back-off changed it (Result.nlp_profile)."""
     T = profile.duration if status.ok else float("nan")
     if status.ok and not np.isfinite(T):  # e.g. a node at rest inside a too coarse grid
         status, T = Status.FAILED, float("nan")
@@ -284,7 +294,8 @@ def finish(method: str, N: int, status: Status, profile, dyn, t0: float, *, mess
                     solve_time=time.perf_counter() - t0, profile=profile, dynamics=dyn,
                     message=message, iterations=iterations, info=info,
                     enforced=tuple(enforced), nlp_solver=nlp_solver, warnings=warn,
-                    _checked=None if checked is None else (profile, checked))
+                    _checked=None if checked is None else (profile, checked),
+                    _nlp_profile=nlp_profile)
     raise_on_failure(result)
     return result
 

@@ -9,9 +9,9 @@ import pytest
 
 from diamond_ocp import SolverError
 from diamond_ocp.coefficients import PathDynamics
+from diamond_ocp.plan import Planner
 from diamond_ocp.planners import refine
 from diamond_ocp.planners.phase_plane import solve_phase_plane
-from diamond_ocp.plan import Planner
 from diamond_ocp.status import Status
 
 from .conftest import kinds
@@ -94,6 +94,25 @@ def test_a_small_starting_grid_reaches_the_tolerance(battery, planner, method, N
     assert abs(r.traversal_time / ref - 1) <= bound, (method, N, r.traversal_time / ref - 1)
     assert r.summary()["error_estimate"] <= TOL and r.warnings == ()
     assert r.info["initial_N"] == N and r.info["final_N"] > N
+
+
+def test_the_back_off_counts_in_the_estimate(battery, planner):
+    """Where the back-off moves bounds in (velocity_bound from N = 400: the speed exceeds
+    its limit between the nodes), the time it adds is part of the error: the estimate
+    compares the NLP optima and adds that time, so the result stays within tol. Compared
+    with the backed-off solutions instead, the estimate read 5.8e-5 and the error was
+    2.9e-4 (0.8e-4 of it the back-off's)."""
+    problem = convex(kinds(battery)["velocity_bound"])
+    ref = solve_phase_plane(problem, PP_STEPS).traversal_time
+    alone = planner.solve(problem.replace(solver={"tol": None}), N=400)
+    assert alone.info["backoff_rounds"] >= 1   # the test means something
+    assert alone.nlp_profile.duration < alone.traversal_time
+    r = planner.solve(problem, N=400)
+    true = r.traversal_time / ref - 1
+    est = r.summary()["error_estimate"]
+    assert 0 <= true <= TOL and est <= TOL and r.warnings == (), (true, est, r.warnings)
+    assert EST_LOW * true <= est, (est, true)
+    assert est >= (r.traversal_time - r.nlp_profile.duration) / r.traversal_time
 
 
 def test_tol_null_is_the_configured_grid(battery, planner):

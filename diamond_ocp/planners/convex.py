@@ -160,6 +160,7 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
     factors: dict = {}
     rounds = 0
     attempts = []
+    first = None   # the NLP's own optimum, before any back-off
     while True:
         data = nlp.data(dyn, grid, limits, guess, factors, nodes=nodes, mids=mids)
         sol, tried = solvers.solve(nlp.nlp, data, option_set, problem.solver.max_iter, warm,
@@ -169,6 +170,8 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
         b = b.copy()
         b[[0, -1]] = 0.0  # rest to rest (the solver returns its bound to ~1e-17)
         profile = LinearAccelerationProfile.from_nodes(grid, b, a)
+        if first is None:
+            first = profile
         check = None
         if not sol.status.ok or rounds == BACKOFF_ROUNDS or not backoff:
             break
@@ -182,4 +185,5 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
     return finish("convex", N, sol.status, profile, dyn, t0, message=sol.message,
                   iterations=sol.iterations, enforced=[lim.name for lim in limits],
                   nlp_solver=sol.solver, objective=sol.f, backoff_rounds=rounds,
-                  attempts=attempts, checked=check), point
+                  attempts=attempts, checked=check,
+                  nlp_profile=first if rounds else None), point

@@ -13,6 +13,14 @@ theirs). The error concentrates where a limit switches, where the profile rides 
 limit curve and at the ends (the ramps from and to rest), so one or two rounds reach 1e-4
 at about 500 intervals, where a uniform grid needs about 800.
 
+The solves compared are the NLP's own optima (Result.nlp_profile). Where the convex
+back-off then moved bounds in to make the limits hold between the nodes, the time it added
+is known exactly and counts on top of the Richardson estimate (and, per interval, where
+the grid is cut next). Compared with the backed-off solutions instead, the back-off's cost
+(a fixed share of the excess between the nodes, which does not shrink as Δs^p) cancelled
+against the coarse grid's error: on the velocity-bound test task at N = 400 and tol 1e-4
+the estimate read 5.8e-5 where the error was 2.9e-4, of which 0.8e-4 the back-off's.
+
 The estimate is honest to the extent that the order holds locally: tests/test_refine.py
 compares it with the true error (the converged phase plane, a fine jerk solve) on tasks of
 different kinds.
@@ -164,9 +172,20 @@ def _local_from(coarse_profile, fine_profile, coarse_grid, fine_grid) -> np.ndar
 
 def estimate(local: np.ndarray, result) -> float:
     """The estimated relative error of T: SAFETY times the sum of the signed local
-    estimates (the Richardson estimate of T's error, in which the local shifts of time
-    between neighbouring intervals cancel as they do in T) over T."""
-    return float(SAFETY * abs(np.sum(local)) / result.traversal_time)
+    estimates (the Richardson estimate of the NLP optimum's error, in which the local
+    shifts of time between neighbouring intervals cancel as they do in T), plus the time
+    the back-off added to that optimum (known, not estimated), over T."""
+    T = result.traversal_time
+    return float((SAFETY * abs(np.sum(local)) + abs(T - result.nlp_profile.duration)) / T)
+
+
+def backoff_cost(result, grid: np.ndarray) -> np.ndarray:
+    """The time [s] the back-off added on each interval of grid (the result's): 0 where
+    the result is the NLP's own optimum."""
+    if result.nlp_profile is result.profile:
+        return np.zeros(len(grid) - 1)
+    return np.abs(interval_times(result.profile, grid)
+                  - interval_times(result.nlp_profile, grid))
 
 
 def subdivision(local: np.ndarray, target: float, step: int, cap: int) -> np.ndarray:
@@ -233,7 +252,7 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
     r = solve_on(grid, "main")
     try:
         r_c = solve_on(coarse, "estimate")
-        local = _local_from(r_c.profile, r.profile, coarse, grid)
+        local = _local_from(r_c.nlp_profile, r.nlp_profile, coarse, grid)
     except (InfeasibleError, SolverError):
         # G/2 too coarse to solve (the jerk NLP on ~5 intervals): the estimate from G and
         # the grid with every interval of G bisected (2G) instead, going on from 2G
@@ -244,7 +263,7 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
             return r, Refinement(None, len(grid) - 1, 0, None,
                                  f"the coarse solve of the estimate and the solve on the "
                                  f"bisected grid failed: {exc}")
-        local = _local_from(r.profile, r_f.profile, grid, fine)
+        local = _local_from(r.nlp_profile, r_f.nlp_profile, grid, fine)
         grid, r = fine, r_f
     rounds = 0
     step = max(1, n_base // BUCKETS)
@@ -262,7 +281,9 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
                                  f"the grid reached {n_max} intervals")
         last = estimate(local, r)
         target = MARGIN * tol * r.traversal_time / SAFETY
-        n = subdivision(local, target, step, n_max)
+        # the back-off's cost counts where it was paid (it shrinks with the intervals:
+        # the excess between the nodes does), in the units of the Richardson estimates
+        n = subdivision(np.abs(local) + backoff_cost(r, grid) / SAFETY, target, step, n_max)
         new_grid = subdivide(grid, n)
         try:
             r_new = solve_on(new_grid, "refine")
@@ -271,8 +292,8 @@ def adaptive(solve_on, grid: np.ndarray, tol: float, n_base: int, keep=()):
                                  len(grid) - 1, rounds, local,
                                  f"a refined solve failed: {exc}")
         cut = n > 1
-        old_t = interval_times(r.profile, grid)
-        new_t = interval_times(r_new.profile, grid)
+        old_t = interval_times(r.nlp_profile, grid)
+        new_t = interval_times(r_new.nlp_profile, grid)
         on_old = local.copy()
         on_old[cut] = (old_t[cut] - new_t[cut]) / (n[cut] ** ORDER - 1.0)
         # onto the new grid: a cut interval's estimate shared by its pieces
