@@ -26,6 +26,16 @@ from .path import Path, build_path
 # the corner's own scale there (curvature ~ 1/corner), so the interpolation error between
 # nodes depends on the number of intervals per corner, not on their length.
 CORNER_SHARE = 0.2
+# The straight lines share the other intervals in proportion to length**STRAIGHT_EXPONENT.
+# The lift and the drop start and end at rest, where the time per metre is largest (from
+# rest under a bounded acceleration, t ∝ √length) and the discretisation error of T
+# concentrates: in proportion to their length (exponent 1) the 12.5 mm lift of the battery
+# task got 5 of 200 intervals and carried 54 % of the error estimate, the drop 24 %.
+# Fixed-grid error of T against N = 6400 on the ten test task kinds (tests/conftest.py),
+# median / largest: exponent 1: N = 200 5.9e-4 / 1.3e-3, 400 2.2e-4 / 6.2e-4, 800 4.7e-5 /
+# 1.5e-4; 0.5: 2.6e-4 / 3.9e-4, 6.5e-5 / 2.9e-4, 1.6e-5 / 5.0e-5; 1/3 and 2/3 in between
+# (2.8e-4 / 3.4e-4 median at 200); corners given less than CORNER_SHARE did worse.
+STRAIGHT_EXPONENT = 0.5
 # Singularity margins of the workspace check (dimensionless sines, see model.conditioning).
 SERIAL_MARGIN = 0.05 ** 2   # sin²α: arm and distal rod closer than ~3° to aligned
 PARALLEL_MARGIN = 0.05      # distal rods closer than ~3° to parallel
@@ -200,9 +210,9 @@ def make_grid(path: Path, N: int) -> np.ndarray:
     """N+1 grid nodes on [0, L], with a node at every segment joint.
 
     Each corner gets CORNER_SHARE·N intervals, the straight lines share the rest in
-    proportion to their length; at least one per segment, uniform within a segment. The
-    rounding is mirror-symmetric (the longest straight line absorbs it), so a task and its
-    reverse get mirrored grids.
+    proportion to length**STRAIGHT_EXPONENT; at least one per segment, uniform within a
+    segment. The rounding is mirror-symmetric (the longest straight line absorbs it), so a
+    task and its reverse get mirrored grids.
     """
     segs = path.segments
     if N < 2 * len(segs):
@@ -212,7 +222,8 @@ def make_grid(path: Path, N: int) -> np.ndarray:
     straight_len = np.array([0.0 if c else seg.length for seg, c in zip(segs, corner)])
     n_corner = int(round(CORNER_SHARE * N))
     rest = N - n_corner * corner.sum()
-    share = np.where(corner, n_corner, rest * straight_len / max(straight_len.sum(), 1e-300))
+    weight = straight_len**STRAIGHT_EXPONENT
+    share = np.where(corner, n_corner, rest * weight / max(weight.sum(), 1e-300))
     n = np.maximum(1, np.round(share).astype(int))
     absorb = int(np.argmax(np.where(corner, -1.0, straight_len))) if (~corner).any() else 0
     n[absorb] += N - n.sum()

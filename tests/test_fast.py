@@ -299,8 +299,8 @@ def test_an_infeasible_nlp_is_infeasible_error_not_a_crash(battery, monkeypatch)
 def test_ipopt_reproduces_the_reference_figures(battery):
     """solver.nlp_solver: ipopt gives the battery figures of the README (6 digits)."""
     p = fixed(battery.replace(solver={"nlp_solver": "ipopt"}))
-    assert round(Planner(p).solve(convex(p)).traversal_time, 6) == 0.226564
-    assert round(Planner(p).solve(p).traversal_time, 6) == 0.296770
+    assert round(Planner(p).solve(convex(p)).traversal_time, 6) == 0.226489
+    assert round(Planner(p).solve(p).traversal_time, 6) == 0.296769
 
 
 def test_planner_plans_a_loop_of_picks(battery):

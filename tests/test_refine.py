@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from diamond_ocp import SolverError
-from diamond_ocp.coefficients import PathDynamics
+from diamond_ocp.coefficients import CORNER_SHARE, PathDynamics, make_grid
 from diamond_ocp.plan import Planner
 from diamond_ocp.planners import refine
 from diamond_ocp.planners.phase_plane import solve_phase_plane
@@ -113,6 +113,30 @@ def test_the_back_off_counts_in_the_estimate(battery, planner):
     assert 0 <= true <= TOL and est <= TOL and r.warnings == (), (true, est, r.warnings)
     assert EST_LOW * true <= est, (est, true)
     assert est >= (r.traversal_time - r.nlp_profile.duration) / r.traversal_time
+
+
+def test_the_grid_gives_the_ends_their_share(battery, planner):
+    """make_grid: a node at every joint, CORNER_SHARE·N intervals per corner, the straight
+    lines by √length (to the rounding), mirrored for the reverse task; on the battery task
+    that puts the fixed N = 400 grid within 1e-4 of the optimum (6.3e-5; by length, 2.7e-4:
+    the lift and drop starved)."""
+    problem = convex(battery)
+    path = PathDynamics(problem).path
+    N = 400
+    grid = make_grid(path, N)
+    joints = np.asarray(path.joints)
+    assert np.all(np.isin(joints, grid))
+    n = np.diff(np.searchsorted(grid, joints))
+    corner = np.array([seg.name.startswith("corner") for seg in path.segments])
+    assert np.all(n[corner] == round(CORNER_SHARE * N))
+    w = np.array([seg.length for seg in path.segments])[~corner] ** 0.5
+    share = (N - n[corner].sum()) * w / w.sum()
+    assert np.all(np.abs(n[~corner] - share) <= 1.5), (n, share)
+    back = make_grid(PathDynamics(kinds(battery)["right_to_left"]).path, N)
+    np.testing.assert_allclose(np.diff(back), np.diff(grid)[::-1], rtol=1e-9, atol=1e-15)
+    ref = solve_phase_plane(problem, PP_STEPS).traversal_time
+    r = planner.solve(problem.replace(solver={"tol": None}), N=N)
+    assert 0 <= r.traversal_time / ref - 1 <= TOL
 
 
 def test_tol_null_is_the_configured_grid(battery, planner):

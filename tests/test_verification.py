@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from diamond_ocp.cli import main
+from diamond_ocp.limits import check_profile
 from diamond_ocp.plan import solve
+from diamond_ocp.result import verify_density
 
 from .conftest import kinds
 from .test_cli import write_config
@@ -37,13 +39,32 @@ def test_peaks_do_not_depend_on_the_export_rate(battery, jerk_result, rate):
     assert len(r.sample()["t"]) < len(jerk_result.sample()["t"]) / 5  # fewer rows exported
 
 
+# How closely the verification (8 points per interval, every node, the switching points)
+# reads a peak that falls between its samples, as a share of the limit: on the battery
+# task's jerk optimum it reads 1.000104 where the trajectory peaks at 1.000128 (sampled at
+# 216 points per interval), and the 1 kHz rows, which can fall nearer to that peak than any
+# of its samples, at 1.000109; 50x inside the 0.5 % the limits are held to
+RESOLUTION = 1e-4
+
+
 def test_the_verification_is_finer_than_the_export(jerk_result):
-    """The verified peak is at least the largest value on the 1 kHz rows (it includes them
-    or finer points) and above 0.999 where the optimum rides the limit."""
-    d = jerk_result.sample()
-    tau_max = jerk_result.problem.limits.tau_max
+    """The verified peak reads the continuous trajectory's peak (sampled 9 times as densely,
+    the verification's points among them) to within RESOLUTION, so it is never more than
+    that below the largest value on the 1 kHz rows, and it is above 0.999 where the optimum
+    rides the limit."""
+    r = jerk_result
+    d = r.sample()
+    tau_max = r.problem.limits.tau_max
     csv_peak = np.max(np.abs([d["tau1"], d["tau2"]])) / tau_max
-    assert jerk_result.summary()["peak_torque_ratio"] >= csv_peak * (1 - 1e-9)
+    torque = [lim for lim in r.limits if lim.name == "torque"]
+    dense = 9 * verify_density(len(r.profile.dt))   # (2i+1)/2v = (2j+1)/18v at j = 9i+4
+    fine = float(np.max(check_profile(torque, r.dynamics, r.profile, dense,
+                                      r.info.get("switch_times", ())).ratio(torque[0])))
+    verified = r.summary()["peak_torque_ratio"]
+    assert fine - RESOLUTION <= verified <= fine + 1e-12
+    assert csv_peak <= fine + 1e-12
+    assert verified >= csv_peak - RESOLUTION
+    assert verified > 0.999
 
 
 def test_a_limit_the_method_does_not_enforce_is_warned(tmp_path, capsys):
@@ -87,19 +108,24 @@ def _sign_changes_on_speed_arcs(result) -> int:
     return count
 
 
-@pytest.mark.parametrize("name, J, most", [
-    # measured with the default settings: 4 and 0; without the jerk regularisation
-    # (nlp/jerk.py, SMOOTHING = 0) 8 and 2, and before the speed-level limits were imposed
-    # inside the intervals ~150 and ~30 over the whole motion
-    ("velocity_bound", 3000.0, 5), ("battery", 1e4, 1)])
-def test_jerk_solutions_do_not_chatter(battery, name, J, most):
+@pytest.mark.parametrize("name, jerks, most", [
+    # the sum over the jerk limits, measured with the default settings: 29 (2, 8, 8, 7, 4)
+    # and 0; without the jerk regularisation (nlp/jerk.py, SMOOTHING = 0) 42 and 2; before
+    # the straight lines' intervals went by √length (coefficients.STRAIGHT_EXPONENT) 26 (2,
+    # 7, 4, 9, 4) and 0, 40 without the regularisation; before the speed-level limits were
+    # imposed inside the intervals ~150 and ~30 at one jerk limit over the whole motion.
+    # One jerk limit alone moves by 2x with the grid: the sum over five is the measure
+    ("velocity_bound", (2000.0, 2500.0, 3000.0, 4000.0, 6000.0), 34), ("battery", (1e4,), 1)])
+def test_jerk_solutions_do_not_chatter(battery, name, jerks, most):
     """Where the joint-speed limit is active in a corner, jerk-limited solutions of nearly
     the same T alternate s⃛ between ±jerk_max (a torque ripple); a transcription that
     checked the speed only at the nodes did so everywhere on the arc, and the jerk
     regularisation picks the smooth one among the rest."""
-    problem = kinds(battery)[name].replace(limits={"jerk_max": J})
-    r = solve(problem, "jerk")
-    assert _sign_changes_on_speed_arcs(r) <= most
+    count = 0
+    for J in jerks:
+        count += _sign_changes_on_speed_arcs(solve(kinds(battery)[name].replace(
+            limits={"jerk_max": J}), "jerk"))
+    assert count <= most
 
 
 def test_the_reused_back_off_check_is_the_enforced_check(battery):

@@ -10,8 +10,9 @@ the intervals are cut into pieces in proportion to |δ_K|^(1/(p+1)) (the fewest 
 for the predicted error, ``subdivision``), the problem is solved again, and the cut
 intervals get new estimates from the change of the time spent on them (the others keep
 theirs). The error concentrates where a limit switches, where the profile rides a curved
-limit curve and at the ends (the ramps from and to rest), so one or two rounds reach 1e-4
-at about 500 intervals, where a uniform grid needs about 800.
+limit curve and at the ends (the ramps from and to rest), so from N = 200 one or two rounds reach
+1e-4 at 325–475 intervals on the test task kinds (tests/conftest.py), where the N grid
+alone needs 400–800.
 
 The solves compared are the NLP's own optima (Result.nlp_profile). Where the convex
 back-off then moved bounds in to make the limits hold between the nodes, the time it added
