@@ -22,8 +22,9 @@ JERK_TARGET = 2e-4  # the jerk method's target against a fine-grid jerk solve
 # steps) and the jerk method on a fixed grid of 1600 intervals, itself ~1e-5 from the
 # optimum (its change from 800 intervals): below that the jerk figures are not resolved.
 PP_STEPS, JERK_REF_N, JERK_REF_FLOOR = 4000, 1600, 2e-5
-# The estimate against the true error: 0.8–3.2 measured on the convex tasks below; it is
-# held to [0.4, 8] (a factor 2 beyond either side) so that it stays an error bar.
+# The estimate against the true error: 0.53–2.0 measured on the convex tasks below (0.8–3.2
+# with the straight lines' intervals by length); held to [0.4, 8] so that it stays an error
+# bar.
 EST_LOW, EST_HIGH = 0.4, 8.0
 
 CONVEX_TASKS = ["battery", "heavy_payload_weak_motor", "bigger_robot", "velocity_bound",
