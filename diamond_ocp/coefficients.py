@@ -11,7 +11,7 @@ is built per robot or per path, so a new task costs only the evaluation.
 
 from __future__ import annotations
 
-from functools import cached_property, lru_cache
+from functools import cached_property, lru_cache, partial
 
 import casadi as ca
 import numpy as np
@@ -98,14 +98,19 @@ def evaluate(path: Path, robot: np.ndarray, s, side: str = "right") -> Coefficie
     model = model_functions()
     flat = np.ascontiguousarray(F[:, :4].reshape(len(s), 8))
     q, q_s, q_ss, a2, a1, a0 = model.path_terms(flat, robot)
+    # the loader a partial of a module function, not a closure, so that Coefficients (and
+    # the Results and Checks that hold them) pickle before their third-order fields are
+    # loaded (plots.Drawer sends a Result to the figures' process)
+    return Coefficients(s, loader=partial(_third_fields, F, flat, robot), f=F[:, 0],
+                        f_s=F[:, 1], f_ss=F[:, 2], q=q, q_s=q_s, q_ss=q_ss, a2=a2, a1=a1,
+                        a0=a0)
 
-    def third():
-        q_sss, a2_s, a1_s, a0_s = model.path_terms_3(flat, robot)
-        return {"f_sss": F[:, 3], "f_ssss": F[:, 4], "q_sss": q_sss, "a2_s": a2_s,
-                "a1_s": a1_s, "a0_s": a0_s}
 
-    return Coefficients(s, loader=third, f=F[:, 0], f_s=F[:, 1], f_ss=F[:, 2], q=q,
-                        q_s=q_s, q_ss=q_ss, a2=a2, a1=a1, a0=a0)
+def _third_fields(F: np.ndarray, flat: np.ndarray, robot: np.ndarray) -> dict:
+    """The third-order fields of evaluate's Coefficients (their loader)."""
+    q_sss, a2_s, a1_s, a0_s = model_functions().path_terms_3(flat, robot)
+    return {"f_sss": F[:, 3], "f_ssss": F[:, 4], "q_sss": q_sss, "a2_s": a2_s,
+            "a1_s": a1_s, "a0_s": a0_s}
 
 
 def _check_grid(path: Path) -> np.ndarray:

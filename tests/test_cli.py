@@ -133,6 +133,28 @@ def _solved_small():
     return solve(load_config(BATTERY).replace(solver={"tol": None}), "convex", 40)
 
 
+def test_a_result_pickles_before_its_third_order_terms_are_loaded():
+    """Drawer.draw pickles the Result for the figures' process: a convex Result, whose
+    checks hold the model's terms with the third-order ones not loaded yet, pickles (it
+    did not while their loader was a closure, and the figures were then drawn here), and
+    the terms loaded after the round trip are the same numbers."""
+    import pickle
+
+    import numpy as np
+
+    from diamond_ocp import load_config
+    from diamond_ocp.coefficients import PathDynamics
+
+    r = pickle.loads(pickle.dumps(_solved_small()))
+    assert r.traversal_time > 0
+    dyn = PathDynamics(load_config(BATTERY))
+    s = np.linspace(0.0, dyn.length, 50)
+    c = dyn.at(s)
+    back = pickle.loads(pickle.dumps(c))
+    for name in ("q_sss", "a2_s", "a1_s", "a0_s", "f_sss"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(c, name))
+
+
 def test_drawer_writes_the_figures_of_this_process(tmp_path, monkeypatch):
     """plots.Drawer (the command line's, forked before the solve) writes every figure,
     the same bytes as drawn in this process, and its processes are gone after."""

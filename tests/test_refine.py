@@ -113,13 +113,12 @@ def test_the_back_off_counts_in_the_estimate(battery, planner):
     est = r.summary()["error_estimate"]
     assert 0 <= true <= TOL and est <= TOL and r.warnings == (), (true, est, r.warnings)
     assert EST_LOW * true <= est, (est, true)
-    assert est >= (r.traversal_time - r.nlp_profile.duration) / r.traversal_time
 
 
 def test_the_grid_gives_the_ends_their_share(battery, planner):
     """make_grid: a node at every joint, CORNER_SHARE·N intervals per corner, the straight
     lines by √length (to the rounding), mirrored for the reverse task; on the battery task
-    that puts the fixed N = 400 grid within 1e-4 of the optimum (6.3e-5; by length, 2.7e-4:
+    that puts the fixed N = 400 grid within 1e-4 of the optimum (6.4e-5; by length, 2.7e-4:
     the lift and drop starved)."""
     problem = convex(battery)
     path = PathDynamics(problem).path

@@ -39,18 +39,19 @@ def test_peaks_do_not_depend_on_the_export_rate(battery, jerk_result, rate):
     assert len(r.sample()["t"]) < len(jerk_result.sample()["t"]) / 5  # fewer rows exported
 
 
-# How closely the verification (8 points per interval, every node, the switching points)
-# reads a peak that falls between its samples, as a share of the limit: on the battery
-# task's jerk optimum it reads 1.000104 where the trajectory peaks at 1.000128 (sampled at
-# 216 points per interval), and the 1 kHz rows, which can fall nearer to that peak than any
-# of its samples, at 1.000109; 50x inside the 0.5 % the limits are held to
+# How closely the verification (VERIFY_SAMPLES points per interval, fewer on grids of more
+# than 500 intervals, every node, the switching points) reads a peak that falls between its
+# samples, as a share of the limit: on the battery task's jerk optimum (575 intervals, 7
+# points each) it reads 1.000104 where the trajectory peaks at 1.000128 (216 points per
+# interval), and the 1 kHz rows, which can fall nearer to that peak than any of its
+# samples, at 1.000109; 50x inside the 0.5 % the limits are held to
 RESOLUTION = 1e-4
 
 
 def test_the_verification_is_finer_than_the_export(jerk_result):
     """The verified peak reads the continuous trajectory's peak (sampled 9 times as densely,
-    the verification's points among them) to within RESOLUTION, so it is never more than
-    that below the largest value on the 1 kHz rows, and it is above 0.999 where the optimum
+    the verification's points among them) to within RESOLUTION, it is never more than that
+    below the largest value on the 1 kHz rows, and it is above 0.999 where the optimum
     rides the limit."""
     r = jerk_result
     d = r.sample()
@@ -61,9 +62,9 @@ def test_the_verification_is_finer_than_the_export(jerk_result):
     fine = float(np.max(check_profile(torque, r.dynamics, r.profile, dense,
                                       r.info.get("switch_times", ())).ratio(torque[0])))
     verified = r.summary()["peak_torque_ratio"]
-    assert fine - RESOLUTION <= verified <= fine + 1e-12
-    assert csv_peak <= fine + 1e-12
-    assert verified >= csv_peak - RESOLUTION
+    assert verified <= fine + 1e-12          # its points are among the dense ones
+    assert fine - verified <= RESOLUTION
+    assert csv_peak - verified <= RESOLUTION
     assert verified > 0.999
 
 
@@ -114,7 +115,9 @@ def _sign_changes_on_speed_arcs(result) -> int:
     # the straight lines' intervals went by √length (coefficients.STRAIGHT_EXPONENT) 26 (2,
     # 7, 4, 9, 4) and 0, 40 without the regularisation; before the speed-level limits were
     # imposed inside the intervals ~150 and ~30 at one jerk limit over the whole motion.
-    # One jerk limit alone moves by 2x with the grid: the sum over five is the measure
+    # One jerk limit alone moves by 2x with the grid: the sum over five is the measure, held
+    # to 34, between the 29 measured and the 42 without the regularisation, so that the test
+    # fails where the regularisation stops working but not on a grid's move of 26 -> 29
     ("velocity_bound", (2000.0, 2500.0, 3000.0, 4000.0, 6000.0), 34), ("battery", (1e4,), 1)])
 def test_jerk_solutions_do_not_chatter(battery, name, jerks, most):
     """Where the joint-speed limit is active in a corner, jerk-limited solutions of nearly

@@ -18,9 +18,9 @@ The solves compared are the NLP's own optima (Result.nlp_profile). Where the con
 back-off then moved bounds in to make the limits hold between the nodes, the time it added
 is known exactly and counts on top of the Richardson estimate (and, per interval, where
 the grid is cut next). Compared with the backed-off solutions instead, the back-off's cost
-(a fixed share of the excess between the nodes, which does not shrink as Δs^p) cancelled
-against the coarse grid's error: on the velocity-bound test task at N = 400 and tol 1e-4
-the estimate read 5.8e-5 where the error was 2.9e-4, of which 0.8e-4 the back-off's.
+(which the coarse solve, never backed off, lacks) cancelled against the coarse grid's
+error: on the velocity-bound test task at N = 400 and tol 1e-4 the estimate read 5.8e-5
+where the error was 2.9e-4, of which 0.8e-4 the back-off's.
 
 The estimate is honest to the extent that the order holds locally: tests/test_refine.py
 compares it with the true error (the converged phase plane, a fine jerk solve) on tasks of
@@ -181,8 +181,9 @@ def estimate(local: np.ndarray, result) -> float:
 
 
 def backoff_cost(result, grid: np.ndarray) -> np.ndarray:
-    """The time [s] the back-off added on each interval of grid (the result's): 0 where
-    the result is the NLP's own optimum."""
+    """The time [s] the back-off added on each interval of grid (the result's), as a
+    magnitude (where it only moved time between intervals, more than its sum: the grid is
+    cut there a little more than needed); 0 where the result is the NLP's own optimum."""
     if result.nlp_profile is result.profile:
         return np.zeros(len(grid) - 1)
     return np.abs(interval_times(result.profile, grid)
