@@ -297,7 +297,8 @@ def test_an_infeasible_nlp_is_infeasible_error_not_a_crash(battery, monkeypatch)
 
 
 def test_ipopt_reproduces_the_reference_figures(battery):
-    """solver.nlp_solver: ipopt gives the battery figures of the README (6 digits)."""
+    """solver.nlp_solver: ipopt gives the battery task's figures on the N = 200 grid alone
+    (6 digits), which the fast solver gives too (the bench's ΔT)."""
     p = fixed(battery.replace(solver={"nlp_solver": "ipopt"}))
     assert round(Planner(p).solve(convex(p)).traversal_time, 6) == 0.226489
     assert round(Planner(p).solve(p).traversal_time, 6) == 0.296769
