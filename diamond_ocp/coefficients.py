@@ -216,8 +216,11 @@ def make_grid(path: Path, N: int) -> np.ndarray:
 
     Each corner gets CORNER_SHARE·N intervals, the straight lines share the rest in
     proportion to length**STRAIGHT_EXPONENT; at least one per segment, uniform within a
-    segment. The rounding is mirror-symmetric (the longest straight line absorbs it), so a
-    task and its reverse get mirrored grids.
+    segment. The rounding is mirror-symmetric, so a task and its reverse get mirrored
+    grids: the middle segment absorbs it where it is a straight line (the traverse of the
+    pick-and-place path, its own mirror image), else the longest straight line. (The
+    longest alone tied where the lift and drop outgrow a short traverse, and the first of
+    the two took the rounding in both directions.)
     """
     segs = path.segments
     if N < 2 * len(segs):
@@ -230,7 +233,11 @@ def make_grid(path: Path, N: int) -> np.ndarray:
     weight = straight_len**STRAIGHT_EXPONENT
     share = np.where(corner, n_corner, rest * weight / max(weight.sum(), 1e-300))
     n = np.maximum(1, np.round(share).astype(int))
-    absorb = int(np.argmax(np.where(corner, -1.0, straight_len))) if (~corner).any() else 0
+    mid = len(segs) // 2
+    if len(segs) % 2 and not corner[mid]:
+        absorb = mid
+    else:
+        absorb = int(np.argmax(np.where(corner, -1.0, straight_len))) if (~corner).any() else 0
     n[absorb] += N - n.sum()
     if n[absorb] < 1:  # pathological shares: fall back to a uniform grid
         return np.linspace(0.0, path.length, N + 1)

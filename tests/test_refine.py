@@ -134,6 +134,15 @@ def test_the_grid_gives_the_ends_their_share(battery, planner):
     assert np.all(np.abs(n[~corner] - share) <= 1.5), (n, share)
     back = make_grid(PathDynamics(kinds(battery)["right_to_left"]).path, N)
     np.testing.assert_allclose(np.diff(back), np.diff(grid)[::-1], rtol=1e-9, atol=1e-15)
+    # a traverse shorter than the lift and drop: the rounding still mirrored (the longest
+    # straight line took it before, and of two equal ones the first in both directions)
+    short = {"pick": [-0.02, -0.72], "place": [0.02, -0.72], "lift": 0.05, "corner": 0.005}
+    rev = {**short, "pick": short["place"], "place": short["pick"]}
+    for n_int in (100, 200, 333):
+        there, back = (make_grid(PathDynamics(problem.replace(path=pth)).path, n_int)
+                       for pth in (short, rev))
+        np.testing.assert_allclose(np.diff(back), np.diff(there)[::-1], rtol=1e-9,
+                                   atol=1e-15)
     ref = solve_phase_plane(problem, PP_STEPS).traversal_time
     r = planner.solve(problem.replace(solver={"tol": None}), N=N)
     assert 0 <= r.traversal_time / ref - 1 <= TOL
