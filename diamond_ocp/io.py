@@ -144,9 +144,9 @@ def write_outputs(result: Result, out_dir: str | Path, plots: bool = True,
     output.sample_rate; ``hold_last``: a uniform grid, see export.py), joints.csv and
     joints.json (its joint columns) and cycle.csv (the analysis.Cycle ``cycle`` on the
     uniform grid at ``rate``). ``drawer``: a plots.Drawer to draw the figures. Files of an
-    earlier run that this one does not write (of
-    DATA_FILES, plots.PLOT_FILES and ``extra_names``) are removed; if writing fails, so is
-    every file of the run, and the exception propagates."""
+    earlier run that this one does not write (of DATA_FILES, plots.PLOT_FILES and
+    ``extra_names``) are removed; if writing fails, so is every file of the run, and the
+    exception propagates."""
     from . import export
     from .plots import PLOT_FILES
     from .provenance import provenance as make_provenance
