@@ -111,7 +111,8 @@ DELTA_C = 1e-8           # dual regularisation where the matrix is singular
 # of a nearly singular matrix (without pivoting) are worthless, so the matrix is
 # regularised instead
 PIVOT_REL = 1e-13
-REFINE_STEPS = 3         # iterative refinement of each Newton solve, at most, ...
+REFINE_STEPS = 3         # iterative refinement of each Newton solve (not of Mehrotra's affine
+#                          predictor: it only sets the centring), at most, ...
 REFINE_TOL = 1e-12       # ... until its residual is below this share of the right-hand side
 SLACK_MOVE = 2.2e-16 ** 0.75  # Ipopt's slack_move: a gap kept at least this, relative
 
@@ -976,15 +977,16 @@ class _Run:
             dw *= 100.0 if first else 8.0
         raise _Failure(MSG_INERTIA, self.a["v"][:self.n_x], state["it"])
 
-    def direction(self, mu, c=None, copy: bool = True) -> dict | None:
+    def direction(self, mu, c=None, copy: bool = True, refine: bool = True) -> dict | None:
         """The Newton step for the complementarity targets mu (per bound term); c: the
-        constraint residuals to remove (default those at the point). A copy, or None with
-        copy=False (then last_direction() has it)."""
+        constraint residuals to remove (default those at the point); refine: the solve
+        refined against the matrix (REFINE_STEPS at most). A copy, or None with copy=False
+        (then last_direction() has it)."""
         a = self.a
         a["mu"][:] = mu
         if c is not None:
             a["c"][:] = c
-        self.C["ws_direction"](ctypes.byref(self.ws), 0 if c is None else 1)
+        self.C["ws_direction"](ctypes.byref(self.ws), 0 if c is None else 1, int(refine))
         if copy:
             return {k: a["d" + k].copy() for k in ("v", "y", "w", "gap")}
         return None
@@ -1289,7 +1291,7 @@ class _Run:
         comp = a["w"] * a["gap"]
         mu = float(np.mean(comp)) if comp.size else 0.0
         self.factor_with_inertia(state)
-        aff = self.direction(0.0)
+        aff = self.direction(0.0, refine=False)   # only sets σ and the corrector's term
         ap, ad = self.alphas(aff, 1.0)
         new = (a["gap"] + ap * aff["gap"]) * (a["w"] + ad * aff["w"])
         mu_aff = float(np.mean(new)) if new.size else 0.0

@@ -640,15 +640,16 @@ void ws_residual(WS* s, const double* v, const double* g, double* out)
 }
 
 /* the Newton step for the targets mu (nterm) and the constraint residuals c (n_g; computed
-   at the current point unless use_c): dv, dy, dw, dgap */
-static void direction(WS* s, int use_c, int mu_zero);
-void ws_direction(WS* s, int use_c) { direction(s, use_c, 0); }
+   at the current point unless use_c): dv, dy, dw, dgap; refine: whether the solve is
+   refined against K (s->refine steps at most), else the factors' solution as it is */
+static void direction(WS* s, int use_c, int mu_zero, int refine);
+void ws_direction(WS* s, int use_c, int refine) { direction(s, use_c, 0, refine); }
 
 /* ws_direction; mu_zero: every mu[k] is +0 and every inv_gap[k] finite (ws_mehrotra's
    affine step, after a factorisation that succeeded: a gap without a finite reciprocal
    puts inf or NaN into K). The scatter into rb then adds only ±0 to the +0 of the memset,
    which leaves +0: it is skipped. */
-static void direction(WS* s, int use_c, int mu_zero)
+static void direction(WS* s, int use_c, int mu_zero, int refine)
 {
     long long i, k, b, r, n_x = s->n_x, n_g = s->n_g, n_kkt = s->n_kkt, nterm = s->nterm;
     const long long* restrict idx = s->idx;
@@ -711,7 +712,7 @@ static void direction(WS* s, int use_c, int mu_zero)
     scale = s->refine_tol * (1.0 + scale);
     memcpy(sol, rhs, n_kkt * sizeof(double));
     band_solve(n_kkt, s->m, s->A, sol);
-    for (r = 0; r < s->refine; ++r) {
+    for (r = 0; r < (refine ? s->refine : 0); ++r) {
         err = band_residual(n_kkt, s->m, s->K, sol, rhs, res);
         if (!(err > scale)) break;
         band_solve(n_kkt, s->m, s->A, res);
@@ -797,7 +798,10 @@ void ws_mehrotra(WS* s, double tau_min, double tau_max, double* ap, double* ad)
     for (; k < nterm; ++k) mu[k] = wv[k] * gap[k];
     mu0 = ws_mean(mu, nterm);
     for (k = 0; k < nterm; ++k) mu[k] = 0.0;
-    direction(s, 0, 1);
+    /* the affine direction unrefined: it only sets sigma and the corrector's second-order
+       term (the bits of every convex solve of the tests and bench tasks were the same with
+       it refined: its first residual was always below the refinement's threshold) */
+    direction(s, 0, 1, 0);
     ws_alphas(s, 1.0, &a1, &d1);
     for (k = 0; k + 2 <= nterm; k += 2)
         V2(mu + k) = (V2(gap + k) + a1 * V2(dgap + k)) * (V2(wv + k) + d1 * V2(dw + k));
@@ -806,7 +810,7 @@ void ws_mehrotra(WS* s, double tau_min, double tau_max, double* ap, double* ad)
     sigma = mu0 > 0 ? pow(mu_aff / mu0, 3.0) : 0.0;
     for (k = 0; k + 2 <= nterm; k += 2) V2(mu + k) = sigma * mu0 - V2(dgap + k) * V2(dw + k);
     for (; k < nterm; ++k) mu[k] = sigma * mu0 - dgap[k] * dw[k];
-    direction(s, 1, 0);   /* c: the residuals the affine direction computed (same point) */
+    direction(s, 1, 0, 1);   /* c: the residuals the affine direction computed (same point) */
     tau = 1.0 - mu0;
     if (!(tau > tau_min)) tau = tau_min;   /* max(TAU_MIN, 1 - mu) */
     if (tau_max < tau) tau = tau_max;      /* min(., TAU_MAX) */
@@ -1124,7 +1128,7 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
         p->n_factor = in.n_factor;
         if (fail) { p->outcome = fail; return; }
         for (k = 0; k < nterm; ++k) s->mu[k] = mu;
-        direction(s, 0, 0);
+        direction(s, 0, 0, 1);
         tau = 1.0 - mu;
         if (!(tau > p->tau_min)) tau = p->tau_min;   /* max(TAU_MIN, 1 - mu) */
         if (p->tau_max < tau) tau = p->tau_max;      /* min(., TAU_MAX) */
@@ -1177,7 +1181,7 @@ void ws_linesearch_loop(WS* s, LSLOOP* p)
                 for (i = 0; i < n_g; ++i) c[i] = alpha * p->r[i] + c[i];
                 for (j = 0; j < p->max_soc; ++j) {
                     for (k = 0; k < nterm; ++k) s->mu[k] = mu;
-                    direction(s, 1, 0);
+                    direction(s, 1, 0, 1);
                     ws_alphas(s, tau, &a_soc, &ad_soc);
                     for (i = 0; i < nv; ++i) p->v_t[i] = s->v[i] + a_soc * s->dv[i];
                     if (ws_evaluate(s, p->v_t, p->g_t, &f_s, 0, 0)) trial_failed(s, p, &f_s);
@@ -1373,7 +1377,7 @@ def library():
     for name, args, res in (
             ("ws_prepare", [ctypes.POINTER(Workspace), ctypes.c_double, ctypes.c_double,
                             ctypes.POINTER(_L)], ctypes.c_int),
-            ("ws_direction", [ctypes.POINTER(Workspace), ctypes.c_int], None),
+            ("ws_direction", [ctypes.POINTER(Workspace), ctypes.c_int, ctypes.c_int], None),
             ("ws_residual", [ctypes.POINTER(Workspace), _P, _P, _P], None),
             ("ws_row_max", [ctypes.POINTER(Workspace), _P], None),
             ("ws_alphas", [ctypes.POINTER(Workspace), ctypes.c_double,
