@@ -75,8 +75,22 @@ class Limit:
         state ṡ, s̈, s⃛ there (each (n,))."""
         sd, sdd = np.asarray(sd, float), np.asarray(sdd, float)
         sddd = np.zeros_like(sd) if sddd is None else np.asarray(sddd, float)
+        coefs = self.coefficients(c)
+        if self.dim == 1:
+            # scalar rows on (n, m) arrays, |x| for √(x²): the general form's bits below
+            # (the coefficient of "one" times 1 is itself; 0 + x is x but for the sign of
+            # a zero; a sum over one element is that element; √(x²) rounds to |x| in
+            # binary floating point unless x² underflows, |x| < 1.5e-154), in ~60 % of
+            # its time (the torque at the 1801 points of a back-off check at N = 200)
+            total = None
+            for name, coef in coefs.items():
+                term = coef[:, :, 0]
+                if name != "one":
+                    term = term * monomial(name, sd, sdd, sddd)[:, None]
+                total = term if total is None else total + term
+            return np.abs(total)
         total = 0.0
-        for name, coef in self.coefficients(c).items():
+        for name, coef in coefs.items():
             total = total + coef * monomial(name, sd, sdd, sddd)[:, None, None]
         return np.sqrt(np.sum(np.square(total), axis=2))
 

@@ -25,6 +25,7 @@ from functools import cached_property
 
 import numpy as np
 
+from . import mpvc_kernel
 from .coefficients import Coefficients
 from .errors import InfeasibleError
 from .limits import max_cols, min_cols
@@ -182,6 +183,10 @@ class AccelerationRows:
 
     def b_max(self):
         """Largest admissible b [m²/s²] (n,) and whether b = 0 is admissible (n,)."""
+        if not self.u.shape[1]:
+            fast = mpvc_kernel.b_max(self.alpha, self.beta, self.gamma, self.bound, A2_ZERO)
+            if fast is not None:   # in C: the same values (mpvc_kernel.py)
+                return fast
         K, E = self._half_lines()
         with np.errstate(divide="ignore", invalid="ignore"):
             ub = np.where(K > 0, E / K, np.inf)
@@ -225,6 +230,11 @@ def reachable_b(rows: AccelerationRows, grid: np.ndarray, b_cap: np.ndarray,
     pass's b (0 in the first), b_k = min_{j≤k}(cap_j − S_j) + S_k for the running sum S of
     the increments (forward; backward alike). ``rows`` at the grid nodes. Not an optimum (the
     s̈ bounds lag a pass), but a start near it: what the convex planner starts from."""
+    if not rows.u.shape[1]:
+        fast = mpvc_kernel.reachable(rows.alpha, rows.beta, rows.gamma, rows.bound, A2_ZERO,
+                                     grid, b_cap, passes)
+        if fast is not None:   # in C: the same values (mpvc_kernel.py)
+            return fast
     ds2 = 2 * np.diff(grid)
     b = np.zeros(len(grid))
     for _ in range(passes):

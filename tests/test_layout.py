@@ -12,7 +12,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "diamond_ocp"
 # Lower layers never import higher ones (module names relative to the package).
 LAYERS = [
     {"errors", "status", "config", "compiled"},
-    {"path_kernel", "profile_kernel"},
+    {"path_kernel", "profile_kernel", "mpvc_kernel"},
     {"model", "path", "limits", "profile"},
     {"evaluate"},
     {"coefficients"},

@@ -232,3 +232,23 @@ def test_check_profiles_grouping_by_interval_is_the_sorted_one(battery):
                                           sorted_.per_interval(lim, n))
             np.testing.assert_array_equal(chk.worst_per_interval(lim, n),
                                           np.max(sorted_.per_interval(lim, n), axis=1))
+
+
+def test_scalar_values_are_the_general_forms(battery):
+    """Limit.values of the scalar limits (on (n, m) arrays, |x| for √(x²)) to the bit of the
+    general form (the sum of coefficient times monomial on (n, m, d), the norm over d), for
+    every kind, with a zero and a negative zero in the path state."""
+    dyn = PathDynamics(battery)
+    c = dyn.at(np.linspace(0.0, dyn.length, 301), third=True)
+    rng = np.random.default_rng(4)
+    sd, sdd, sddd = rng.normal(size=301), 10 * rng.normal(size=301), 100 * rng.normal(size=301)
+    sd[5], sdd[7] = 0.0, -0.0
+    for kind in L.KINDS:
+        lim = kind(1.0)
+        total = 0.0
+        for name, coef in lim.coefficients(c).items():
+            total = total + coef * L.monomial(name, sd, sdd, sddd)[:, None, None]
+        ref = np.sqrt(np.sum(np.square(total), axis=2))
+        got = lim.values(c, sd, sdd, sddd)
+        assert got.shape == ref.shape and np.array_equal(got.view(np.int64),
+                                                         ref.view(np.int64)), kind.name
