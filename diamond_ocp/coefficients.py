@@ -55,12 +55,15 @@ class Coefficients:
     q, q_s, q_ss, q_sss: joint angles [rad] and s-derivatives [rad/m^k].
     a2, a1, a0: torque coefficients of τ = a2 s̈ + a1 ṡ² + a0 (eq. 4) [N m s²/m, N m s²/m²,
     N m]; a2_s, a1_s, a0_s their s-derivatives.
-    The third-order fields (THIRD_FIELDS) are computed on first use when a loader is given.
+    The third-order fields (THIRD_FIELDS) are computed on first use when a loader is given,
+    and so are the joint angles q when ``angles`` is given (the planners read only their
+    derivatives; the angles cost the model's only atan2, acos).
     """
 
-    def __init__(self, s, loader=None, **fields):
+    def __init__(self, s, loader=None, angles=None, **fields):
         self.s = np.asarray(s, dtype=float)
         self._loader = loader
+        self._angles = angles
         self.__dict__.update(fields)
 
     def __getattr__(self, name):
@@ -69,7 +72,22 @@ class Coefficients:
             self.__dict__.update(loader())
             self.__dict__["_loader"] = None
             return self.__dict__[name]
+        angles = self.__dict__.get("_angles")
+        if name == "q" and angles is not None:
+            self.__dict__["q"] = angles()
+            self.__dict__["_angles"] = None
+            return self.__dict__["q"]
         raise AttributeError(f"Coefficients has no field {name!r} here")
+
+    def every_other(self, start: int) -> Coefficients:
+        """The base fields (BASE_FIELDS) at every other point, from ``start``; the angles
+        still on first use where they are not computed yet."""
+        d = self.__dict__
+        sl = slice(start, None, 2)
+        fields = {k: d[k][sl] for k in BASE_FIELDS if k in d}
+        if "q" not in fields:
+            fields["angles"] = partial(_every_other_field, self, "q", start)
+        return Coefficients(self.s[sl], **fields)
 
     def derivative(self) -> "Coefficients":
         """The s-derivatives of the fields, as Coefficients (f is f_s, q_s is q_ss, …); a
@@ -97,13 +115,22 @@ def evaluate(path: Path, robot: np.ndarray, s, side: str = "right") -> Coefficie
     F = path.derivatives(s, 5, side)  # (n, 5, 2): f … f_ssss
     model = model_functions()
     flat = np.ascontiguousarray(F[:, :4].reshape(len(s), 8))
-    q, q_s, q_ss, a2, a1, a0 = model.path_terms(flat, robot)
-    # the loader a partial of a module function, not a closure, so that Coefficients (and
-    # the Results and Checks that hold them) pickle before their third-order fields are
-    # loaded (plots.Drawer sends a Result to the figures' process)
-    return Coefficients(s, loader=partial(_third_fields, F, flat, robot), f=F[:, 0],
-                        f_s=F[:, 1], f_ss=F[:, 2], q=q, q_s=q_s, q_ss=q_ss, a2=a2, a1=a1,
-                        a0=a0)
+    q_s, q_ss, a2, a1, a0 = model.path_terms(flat, robot)
+    # the loaders partials of module functions, not closures, so that Coefficients (and
+    # the Results and Checks that hold them) pickle before their lazy fields are loaded
+    # (plots.Drawer sends a Result to the figures' process)
+    return Coefficients(s, loader=partial(_third_fields, F, flat, robot),
+                        angles=partial(_angles, flat, robot), f=F[:, 0], f_s=F[:, 1],
+                        f_ss=F[:, 2], q_s=q_s, q_ss=q_ss, a2=a2, a1=a1, a0=a0)
+
+
+def _angles(flat: np.ndarray, robot: np.ndarray) -> np.ndarray:
+    """The joint angles of evaluate's Coefficients (their angles loader)."""
+    return model_functions().path_angles(flat, robot)
+
+
+def _every_other_field(c: Coefficients, name: str, start: int) -> np.ndarray:
+    return getattr(c, name)[start::2]
 
 
 def _third_fields(F: np.ndarray, flat: np.ndarray, robot: np.ndarray) -> dict:
@@ -174,8 +201,10 @@ class PathDynamics:
         the path symbolic too (for an independent time-domain transcription in the tests)."""
         s = ca.SX.sym("s")
         f, f_s, f_ss, f_sss = self.path.casadi_function()(s)
-        out = generic_model().path_terms(ca.vertcat(f, f_s, f_ss, f_sss), ca.DM(self.robot))
-        return ca.Function("terms", [s], [f, f_s, f_ss, *out[:3], *out[3:]])
+        F, robot = ca.vertcat(f, f_s, f_ss, f_sss), ca.DM(self.robot)
+        out = generic_model().path_terms(F, robot)
+        q = generic_model().path_angles(F, robot)
+        return ca.Function("terms", [s], [f, f_s, f_ss, q, *out])
 
     def check_workspace(self) -> None:
         """Raise PathError where the path leaves the workspace or nears a singularity."""

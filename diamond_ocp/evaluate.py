@@ -15,16 +15,19 @@ from .model import generic_model
 
 
 class ModelFunctions:
-    """path_terms(F, robot) -> [q, q_s, q_ss, a2, a1, a0] each (n, 2);
-    path_terms_3(F, robot) -> [q_sss, a2_s, a1_s, a0_s]; conditioning(r, robot) -> (n, 3).
-    F: (n, 8) the path point and its first three s-derivatives; robot: (11,)."""
+    """path_terms(F, robot) -> [q_s, q_ss, a2, a1, a0] each (n, 2);
+    path_terms_3(F, robot) -> [q_sss, a2_s, a1_s, a0_s]; path_angles(F, robot) -> q (n, 2);
+    conditioning(r, robot) -> (n, 3). F: (n, 8) the path point and its first three
+    s-derivatives; robot: (11,)."""
 
     def __init__(self):
         g = generic_model()
-        lib = CompiledLibrary("diamond_model", [g.path_terms, g.path_terms_3, g.conditioning])
+        lib = CompiledLibrary("diamond_model", [g.path_terms, g.path_terms_3, g.path_angles,
+                                                g.conditioning])
         self.compiled = lib.compiled
         self._path_terms = lib["path_terms"]
         self._path_terms_3 = lib["path_terms_3"]
+        self._path_angles = lib["path_angles"]
         self._conditioning = lib["conditioning"]
 
     def path_terms(self, F, robot):
@@ -32,6 +35,9 @@ class ModelFunctions:
 
     def path_terms_3(self, F, robot):
         return self._path_terms_3(F, robot)
+
+    def path_angles(self, F, robot):
+        return self._path_angles(F, robot)[0]
 
     def conditioning(self, r, robot):
         return self._conditioning(r, robot)[0]

@@ -116,12 +116,11 @@ def _conditioning_expr(rb, r):
     return ca.vertcat(out[0], out[1], sin_rods)
 
 
-def _elbow(rb, r, sigma):
-    """The elbow B of chain σ at platform position r, without the angles: with d = r − (σ e,
-    0), ρ = |d|, θ = ψ − π/2 + σ α (_ik_expr), u(θ) = (sin(ψ + σα), −cos(ψ + σα)) where
-    sin ψ = d_x/ρ, cos ψ = −d_y/ρ, cos α = k/ρ, sin α = √(1 − cos²α): B = (σ e, 0) + l1 u(θ).
-    The workspace check evaluates it at ~2000 points per path (no atan2, acos, cos, sin:
-    ~4x cheaper); tests/test_model.py holds it to the angles' form."""
+def _arm_direction(rb, r, sigma):
+    """u(θ) = (cos θ, sin θ) of chain σ's arm at platform position r, without the angles:
+    with d = r − (σ e, 0), ρ = |d|, θ = ψ − π/2 + σ α (_ik_expr), u(θ) = (sin(ψ + σα),
+    −cos(ψ + σα)) where sin ψ = d_x/ρ, cos ψ = −d_y/ρ, cos α = k/ρ, sin α = √(1 − cos²α)
+    (α in [0, π], acos's range). tests/test_model.py holds it to the angles' form."""
     dx = r[0] - sigma * rb.e
     dy = r[1]
     dist2 = dx * dx + dy * dy
@@ -130,8 +129,22 @@ def _elbow(rb, r, sigma):
     s_psi, c_psi = dx / rho, -dy / rho
     c_al = k / rho
     s_al = ca.sqrt(1 - c_al * c_al)
-    u = ca.vertcat(s_psi * c_al + sigma * c_psi * s_al, -(c_psi * c_al - sigma * s_psi * s_al))
-    return ca.vertcat(sigma * rb.e, 0) + rb.l1 * u
+    return ca.vertcat(s_psi * c_al + sigma * c_psi * s_al, -(c_psi * c_al - sigma * s_psi * s_al))
+
+
+def _elbow(rb, r, sigma):
+    """The elbow B = (σ e, 0) + l1 u(θ) of chain σ at platform position r, without the
+    angles (_arm_direction). The workspace check evaluates it at ~2000 points per path (no
+    atan2, acos, cos, sin: ~4x cheaper)."""
+    return ca.vertcat(sigma * rb.e, 0) + rb.l1 * _arm_direction(rb, r, sigma)
+
+
+def _cos_q_expr(rb, r):
+    """cos θ_i of both arms (2,) without the angles (_arm_direction): the gravity torque's
+    factor. Along a path the model then needs no atan2, acos or cos (the angles themselves
+    are evaluated apart, where they are asked for): the model at 1801 path points ~300 ->
+    ~215 µs."""
+    return ca.vertcat(*[_arm_direction(rb, r, sigma)[0] for sigma in SIGMA])
 
 
 @dataclass(frozen=True)
@@ -142,8 +155,9 @@ class GenericModel:
     jacobian: ca.Function          # (r, robot) -> J = dq/dr
     inverse_dynamics: ca.Function  # (r, v, a, robot) -> tau (eq. 1)
     conditioning: ca.Function      # (r, robot) -> singularity measures (3)
-    path_terms: ca.Function        # (F, robot) -> q, q_s, q_ss, a2, a1, a0 (eq. 4), each 2
+    path_terms: ca.Function        # (F, robot) -> q_s, q_ss, a2, a1, a0 (eq. 4), each 2
     path_terms_3: ca.Function      # (F, robot) -> q_sss, a2_s, a1_s, a0_s, each 2
+    path_angles: ca.Function       # (F, robot) -> q (2): the joint angles along the path
 
 
 @lru_cache(maxsize=1)
@@ -155,13 +169,16 @@ def generic_model() -> GenericModel:
     along the path (d/ds = Σ_k ∂/∂f^(k) · f^(k+1)).
 
     The functions evaluated along every new path (conditioning, path_terms, path_terms_3,
-    compiled by evaluate.py) are built with common subexpressions merged (CasADi's "cse"):
-    the substitutions of r = f(s) into q, J, D and g, and the derivatives, repeat the
-    inverse kinematics and its derivatives otherwise. The merge is structural (the same
-    operations on the same operands, evaluated once), so the values are the same bits
-    (tests/test_model.py); path_terms 612 -> 342 instructions (148 -> 53 divisions, 4 -> 2
-    atan2 and acos), path_terms_3 2481 -> 906; compiled, the model at 1801 path points
-    630 -> 368 us and the third-order fields there 1140 -> 634 us (min of 300 calls).
+    path_angles, compiled by evaluate.py) are built with common subexpressions merged
+    (CasADi's "cse"): the substitutions of r = f(s) into q, J, D and g, and the derivatives,
+    repeat the inverse kinematics and its derivatives otherwise. The merge is structural
+    (the same operations on the same operands, evaluated once), so the values are the same
+    bits (tests/test_model.py); path_terms 609 -> 334 instructions (152 -> 53 divisions),
+    path_terms_3 2534 -> 896. The gravity torque takes cos θ without the angles
+    (_cos_q_expr), so that path_terms and path_terms_3 need no atan2, acos or cos: the
+    angles are path_angles, evaluated where they are asked for (Coefficients.q). Compiled,
+    at 1801 path points (min of 300 calls): path_terms 204 us (288 with the angles and
+    cos θ in it), path_terms_3 464 us (578), path_angles 104 us.
     """
     return _generic_model(cse=True)
 
@@ -179,7 +196,7 @@ def _generic_model(cse: bool) -> GenericModel:
     # (∂(J v)/∂r)·w = Σ_k (∂J/∂r_k) w_k v = J̇(r, w)·v; with w = v it is J̇ v.
     Jdot_v = ca.mtimes(ca.jacobian(Jv, r), v)
     JinvT = ca.inv(J.T)
-    G = m.gravity_moment * rb.g * ca.cos(q)
+    G = m.gravity_moment * rb.g * _cos_q_expr(rb, r)   # cos θ without the angles
     D = m.I_a * J + m.M * JinvT
     grav = G + m.M * rb.g * ca.mtimes(JinvT, ca.DM([0.0, 1.0]))
     tau = ca.mtimes(D, a) + m.I_a * Jdot_v + grav
@@ -210,11 +227,12 @@ def _generic_model(cse: bool) -> GenericModel:
                                      ["r", "v", "a", "robot"], ["tau"]),
         conditioning=ca.Function("conditioning", [r, th], [_conditioning_expr(rb, r)],
                                  ["r", "robot"], ["measures"], opts),
-        path_terms=ca.Function("path_terms", [F, th], [q_f, q_s, q_ss, a2, a1, a0],
-                               ["F", "robot"], ["q", "q_s", "q_ss", "a2", "a1", "a0"], opts),
+        path_terms=ca.Function("path_terms", [F, th], [q_s, q_ss, a2, a1, a0],
+                               ["F", "robot"], ["q_s", "q_ss", "a2", "a1", "a0"], opts),
         path_terms_3=ca.Function("path_terms_3", [F, th],
                                  [d_ds(q_ss), d_ds(a2), d_ds(a1), d_ds(a0)],
                                  ["F", "robot"], ["q_sss", "a2_s", "a1_s", "a0_s"], opts),
+        path_angles=ca.Function("path_angles", [F, th], [q_f], ["F", "robot"], ["q"], opts),
     )
 
 

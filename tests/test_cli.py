@@ -151,8 +151,12 @@ def test_a_result_pickles_before_its_third_order_terms_are_loaded():
     s = np.linspace(0.0, dyn.length, 50)
     c = dyn.at(s)
     back = pickle.loads(pickle.dumps(c))
-    for name in ("q_sss", "a2_s", "a1_s", "a0_s", "f_sss"):
+    for name in ("q_sss", "a2_s", "a1_s", "a0_s", "f_sss", "q"):
         np.testing.assert_array_equal(getattr(back, name), getattr(c, name))
+    # the joint angles, loaded on first use too, and those of every other point
+    odd = pickle.loads(pickle.dumps(dyn.at(s).every_other(1)))
+    np.testing.assert_array_equal(odd.q, c.q[1::2])
+    np.testing.assert_array_equal(odd.a2, c.a2[1::2])
 
 
 def test_drawer_writes_the_figures_of_this_process(tmp_path, monkeypatch):

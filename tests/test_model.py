@@ -158,7 +158,8 @@ def test_merged_subexpressions_keep_the_models_bits(battery, model):
     F = np.concatenate([r, RNG.standard_normal((len(r), 6))], axis=1)
     for problem in list(variants(battery).values())[:3]:
         th = robot_vector(problem.robot)
-        for name, x in (("conditioning", r), ("path_terms", F), ("path_terms_3", F)):
+        for name, x in (("conditioning", r), ("path_terms", F), ("path_terms_3", F),
+                        ("path_angles", F)):
             ref = getattr(written, name).map(len(x))(x.T, np.tile(th[:, None], len(x)))
             vm = getattr(merged, name).map(len(x))(x.T, np.tile(th[:, None], len(x)))
             ref, vm = ([np.asarray(o) for o in (v if isinstance(v, (list, tuple)) else [v])]
@@ -173,10 +174,12 @@ def test_merged_subexpressions_keep_the_models_bits(battery, model):
 def test_the_workspace_checks_elbow_is_the_angles_one(battery, model):
     """model._elbow (the elbow without atan2/acos/cos/sin, for the workspace check) equals
     (σ e + l1 cos θ, l1 sin θ) with θ from the inverse kinematics, to 1e-13 m, and each
-    elbow lies at l1 from its base joint and l2 from the platform joint (three robots)."""
+    elbow lies at l1 from its base joint and l2 from the platform joint (three robots); the
+    gravity torque's cos θ without the angles (model._cos_q_expr) is cos of the inverse
+    kinematics' θ to 1e-14."""
     import casadi as ca
 
-    from diamond_ocp.model import _elbow, _ik_expr, _Symbols, robot_vector
+    from diamond_ocp.model import _cos_q_expr, _elbow, _ik_expr, _Symbols, robot_vector
 
     rb = _Symbols()
     r = ca.SX.sym("r", 2)
@@ -185,13 +188,15 @@ def test_the_workspace_checks_elbow_is_the_angles_one(battery, model):
                        [ca.horzcat(*[_elbow(rb, r, s) for s in SIGMA]),
                         ca.horzcat(*[ca.vertcat(s * rb.e + rb.l1 * ca.cos(q[i]),
                                                 rb.l1 * ca.sin(q[i]))
-                                     for i, s in enumerate(SIGMA)])])
+                                     for i, s in enumerate(SIGMA)]),
+                        _cos_q_expr(rb, r), ca.cos(q)])
     for problem in list(variants(battery).values())[:3]:
         rob = problem.robot
         e = rob.e_base - rob.e_platform
         for x in workspace_points(model, 50):
-            new, ref = (np.asarray(v) for v in both(x, robot_vector(rob)))
+            new, ref, cos_new, cos_ref = (np.asarray(v) for v in both(x, robot_vector(rob)))
             np.testing.assert_allclose(new, ref, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(cos_new, cos_ref, rtol=0, atol=1e-14)
             for i, s in enumerate(SIGMA):
                 assert np.hypot(*(new[:, i] - [s * e, 0])) == pytest.approx(rob.l1, abs=1e-12)
                 assert np.hypot(*(new[:, i] - x)) == pytest.approx(rob.l2, abs=1e-12)

@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from ..coefficients import BASE_FIELDS, Coefficients, PathDynamics, make_grid
+from ..coefficients import PathDynamics, make_grid
 from ..limits import active_limits, check_profile
 from ..mpvc import AccelerationRows, check_static, mpvc, reachable_b
 from ..nlp import rows
@@ -68,7 +68,7 @@ def initial_b(grid: np.ndarray, rows: AccelerationRows, sd_max: np.ndarray) -> n
 
 def _every_other(c, start: int):
     """The Coefficients of every other point of c, from ``start``."""
-    return Coefficients(c.s[start::2], **{k: getattr(c, k)[start::2] for k in BASE_FIELDS})
+    return c.every_other(start)
 
 
 def backoff_factors(check, limits, n_intervals: int, factors: dict) -> dict | None:
