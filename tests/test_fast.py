@@ -17,8 +17,8 @@ from diamond_ocp.status import Status
 
 from .conftest import variants
 
-# Both solvers stop at a scaled KKT error of ~1e-11 (fast) and 1e-14 (Ipopt, convex); T
-# then agrees to ~1e-10 (5e-11 measured on the battery task): 1e-8 is the bar.
+# Both solvers stop at a scaled KKT error of ~1e-10 (fast) and 1e-14 (Ipopt, convex); T
+# then agrees to ~1e-10: 1e-8 is the bar.
 T_TOL = 1e-8
 SD_TOL = 1e-5  # ṡ at the nodes, relative to its maximum (where s̈ may be flat, ṡ is not)
 

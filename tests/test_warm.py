@@ -82,8 +82,9 @@ def test_fast_multipliers_are_ipopts(battery):
 @pytest.mark.parametrize("name", ["battery", "velocity_bound", "heavy"])
 def test_a_warm_refined_solve_reaches_the_cold_optimum_in_fewer_iterations(battery, name):
     """The solve on a refined grid from the N = 200 solution moved onto it: the same
-    optimum as from the cold start (T to 1e-10), in fewer iterations (13–16 against
-    15–18 measured on the ten test task kinds; 2 fewer on these three)."""
+    optimum as from the cold start (T to 1e-9: both stop at a scaled error of 1e-10, and
+    they ended at most 5.0e-10 apart on the ten test task kinds), in fewer iterations
+    (12–15 against 15–18 there)."""
     problem = convex(kinds(battery)[name])
     dyn, solvers = PathDynamics(problem), Solvers()
     grid = make_grid(dyn.path, 200)
@@ -93,7 +94,7 @@ def test_a_warm_refined_solve_reaches_the_cold_optimum_in_fewer_iterations(batte
     cold, _ = C._solve(problem, dyn, solvers, fine)
     warm, _ = C._solve(problem, dyn, solvers, fine, warm=point)
     assert cold.nlp_solver == warm.nlp_solver == "fast"
-    assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-10, name
+    assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-9, name
     assert warm.iterations < cold.iterations, (name, warm.iterations, cold.iterations)
 
 
@@ -113,9 +114,8 @@ def test_a_failed_warm_start_goes_on_cold(battery, monkeypatch):
     assert warm.nlp_solver == "fast"
     assert "cold after a warm start failed" in warm.message, warm.message
     # the cold run after the failure starts from data.x0 (the warm point moved onto the
-    # grid), not from the cold solve's guess: the same optimum to 1e-10, as above (2.8e-12
-    # measured)
-    assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-10
+    # grid), not from the cold solve's guess: the same optimum to 1e-9, as above
+    assert abs(warm.traversal_time / cold.traversal_time - 1) < 1e-9
 
 
 @pytest.mark.parametrize("name", ["battery", "velocity_bound"])

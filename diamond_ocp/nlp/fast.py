@@ -118,7 +118,11 @@ SLACK_MOVE = 2.2e-16 ** 0.75  # Ipopt's slack_move: a gap kept at least this, re
 
 # tolerances of each option set (Ipopt's counterparts in ipopt.OPTION_SETS)
 MODES = {
-    "convex": {"mehrotra": True, "tol": 1e-11, "acceptable_tol": 1e-8,
+    # convex tol 1e-10: 1e-11 took 4 % more iterations at N = 200, 7 % at 800, 9 % at 3200
+    # and 6 % more iteration work to 1e-4 (the ten test task kinds and ten bench tasks),
+    # for T within 1.5e-10 of this one's; the bar against Ipopt is 1e-8, and 1e-9
+    # missed it (a warm and a cold solve of one refined grid 2.1e-8 apart)
+    "convex": {"mehrotra": True, "tol": 1e-10, "acceptable_tol": 1e-8,
                "bound_push": MEHROTRA_PUSH, "mu_start": MEHROTRA_MU_START},
     # the jerk method's start keeps BOUND_PUSH: its loose solution lays out the jerk grid,
     # and from MEHROTRA_PUSH's the jerk solves at N = 3200 took 48–90 iterations on the
