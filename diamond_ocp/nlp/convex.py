@@ -38,6 +38,18 @@ from . import rows as R
 from .structured import Block, StructuredNLP
 
 
+# The bound on c at the nodes: C_BOUND √(b's bound), just above what c² ≤ b ≤ b_max implies
+# (it only keeps c bounded for the solver). At exactly √b_max it is active wherever b is at
+# its bound (a speed-limited arc), a second bound active with the cone at the same point
+# (degenerate: the interior point's steps were shorter there). Fast solver iterations on
+# the ten test task kinds and ten bench tasks, √b_max -> this: N = 200 298 -> 289, 800 343
+# -> 342, 3200 397 -> 393, to 1e-4 2.5 % less iteration work; on 30 other tasks (three
+# place points per kind) N = 100 / 400 / 1600 -1.9 / -1.8 / -0.2 %, to 1e-4 from 200 the
+# same, to 3e-5 from 100 -1.8 %; T within 5e-10. 1.01 gained at N = 200 and lost at 800,
+# 3200; without the bound, -4 % at 200, +5 % at 3200.
+C_BOUND = 1.001
+
+
 @dataclass(frozen=True)
 class NLPData:
     """Numbers for one solve (either transcription): parameters, bounds, initial guess."""
@@ -190,7 +202,8 @@ class ConvexNLP:
         ub_b[[0, -1]] = 0.0  # rest to rest
         inf = np.inf
         lbx = np.concatenate([np.zeros(N + 1), np.full(N + 1, -inf), np.zeros(2 * N + 1)])
-        ubx = np.concatenate([ub_b, np.full(N + 1, inf), np.sqrt(ub_b), np.full(N, inf)])
+        ubx = np.concatenate([ub_b, np.full(N + 1, inf), np.sqrt(ub_b) * C_BOUND,
+                              np.full(N, inf)])
         x0 = np.clip(x_guess, lbx, ubx)
         return NLPData(grid=grid, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, x0=x0)
 
