@@ -120,14 +120,15 @@ def _arm_direction(rb, r, sigma):
     """u(θ) = (cos θ, sin θ) of chain σ's arm at platform position r, without the angles:
     with d = r − (σ e, 0), ρ = |d|, θ = ψ − π/2 + σ α (_ik_expr), u(θ) = (sin(ψ + σα),
     −cos(ψ + σα)) where sin ψ = d_x/ρ, cos ψ = −d_y/ρ, cos α = k/ρ, sin α = √(1 − cos²α)
-    (α in [0, π], acos's range). tests/test_model.py holds it to the angles' form."""
+    (α in [0, π], acos's range); 1/ρ and 1/(2 l1) once each (a division costs several
+    multiplications). tests/test_model.py holds it to the angles' form."""
     dx = r[0] - sigma * rb.e
     dy = r[1]
     dist2 = dx * dx + dy * dy
-    rho = ca.sqrt(dist2)
-    k = (dist2 + rb.l1**2 - rb.l2**2) / (2 * rb.l1)
-    s_psi, c_psi = dx / rho, -dy / rho
-    c_al = k / rho
+    inv_rho = 1 / ca.sqrt(dist2)
+    k = (dist2 + rb.l1**2 - rb.l2**2) * (1 / (2 * rb.l1))
+    s_psi, c_psi = dx * inv_rho, -dy * inv_rho
+    c_al = k * inv_rho
     s_al = ca.sqrt(1 - c_al * c_al)
     return ca.vertcat(s_psi * c_al + sigma * c_psi * s_al, -(c_psi * c_al - sigma * s_psi * s_al))
 
@@ -139,12 +140,40 @@ def _elbow(rb, r, sigma):
     return ca.vertcat(sigma * rb.e, 0) + rb.l1 * _arm_direction(rb, r, sigma)
 
 
-def _cos_q_expr(rb, r):
-    """cos θ_i of both arms (2,) without the angles (_arm_direction): the gravity torque's
-    factor. Along a path the model then needs no atan2, acos or cos (the angles themselves
-    are evaluated apart, where they are asked for): the model at 1801 path points ~300 ->
-    ~215 µs."""
-    return ca.vertcat(*[_arm_direction(rb, r, sigma)[0] for sigma in SIGMA])
+def _kinematics(rb, r, v):
+    """J = ∂θ/∂r, J̇v (the part of θ̈ that r̈ does not give), J⁻ᵀ and cos θ (2,) at platform
+    position r and velocity v, from the loop closure instead of derivatives of the angles:
+    with u_i the arm's direction (_arm_direction), u⊥_i = (−sin θ_i, cos θ_i) and the distal
+    rod w_i = r − B_i (|w_i| = l2), d/dt |w_i|² = 0 gives
+
+        θ̇_i = w_i·ṙ / δ_i,   δ_i = l1 w_i·u⊥_i,   so J's row i is w_iᵀ / δ_i;
+        θ̈_i = (w_i·r̈ + l1 θ̇_i² w_i·u_i + |ẇ_i|²) / δ_i,   ẇ_i = ṙ − l1 u⊥_i θ̇_i;
+
+    and J = diag(1/δ) W (W's rows the w_i), so J⁻ᵀ = diag(δ) W⁻ᵀ with W⁻¹ = adj W / det W.
+    The same numbers as the inverse kinematics differentiated (tests/test_model.py, to
+    ~1e-15), in 6 divisions instead of ~50 and no atan2, acos, cos: along a path the model
+    (path_terms) at 1801 points 222 -> 135 µs, its s-derivatives (path_terms_3) 503 -> 273
+    µs, compiled."""
+    W, delta, inv_delta, jd, cos_q = [], [], [], [], []
+    for sigma in SIGMA:
+        ux, uy = (_arm_direction(rb, r, sigma)[i] for i in range(2))
+        wx, wy = r[0] - (sigma * rb.e + rb.l1 * ux), r[1] - rb.l1 * uy
+        d = rb.l1 * (wy * ux - wx * uy)                # l1 w·u⊥
+        inv_d = 1 / d
+        th_d = (wx * v[0] + wy * v[1]) * inv_d          # θ̇_i
+        ewx, ewy = v[0] + rb.l1 * uy * th_d, v[1] - rb.l1 * ux * th_d   # ẇ_i
+        jd.append((rb.l1 * th_d * th_d * (wx * ux + wy * uy) + ewx * ewx + ewy * ewy) * inv_d)
+        W.append((wx, wy))
+        delta.append(d)
+        inv_delta.append(inv_d)
+        cos_q.append(ux)
+    (w1x, w1y), (w2x, w2y) = W
+    J = ca.vertcat(ca.horzcat(w1x * inv_delta[0], w1y * inv_delta[0]),
+                   ca.horzcat(w2x * inv_delta[1], w2y * inv_delta[1]))
+    inv_det = 1 / (w1x * w2y - w1y * w2x)
+    JinvT = ca.vertcat(ca.horzcat(delta[0] * w2y * inv_det, -delta[0] * w2x * inv_det),
+                       ca.horzcat(-delta[1] * w1y * inv_det, delta[1] * w1x * inv_det))
+    return J, ca.vertcat(*jd), JinvT, ca.vertcat(*cos_q)
 
 
 @dataclass(frozen=True)
@@ -173,12 +202,13 @@ def generic_model() -> GenericModel:
     (CasADi's "cse"): the substitutions of r = f(s) into q, J, D and g, and the derivatives,
     repeat the inverse kinematics and its derivatives otherwise. The merge is structural
     (the same operations on the same operands, evaluated once), so the values are the same
-    bits (tests/test_model.py); path_terms 609 -> 334 instructions (152 -> 53 divisions),
-    path_terms_3 2534 -> 896. The gravity torque takes cos θ without the angles
-    (_cos_q_expr), so that path_terms and path_terms_3 need no atan2, acos or cos: the
-    angles are path_angles, evaluated where they are asked for (Coefficients.q). Compiled,
-    at 1801 path points (min of 300 calls): path_terms 204 us (288 with the angles and
-    cos θ in it), path_terms_3 464 us (578), path_angles 104 us.
+    bits (tests/test_model.py); path_terms 514 -> 201 instructions (82 -> 20 divisions),
+    path_terms_3 1763 -> 466. J, J̇v, J⁻ᵀ and the gravity torque's cos θ come from the loop
+    closure without the angles (_kinematics), so that path_terms and path_terms_3 need no
+    atan2, acos or cos: the angles are path_angles, evaluated where they are asked for
+    (Coefficients.q). Compiled, at 1801 path points (min of 300 calls): path_terms 135 us
+    (288 with the angles, their derivatives and cos θ in it), path_terms_3 273 us (578),
+    path_angles 110 us.
     """
     return _generic_model(cse=True)
 
@@ -191,12 +221,8 @@ def _generic_model(cse: bool) -> GenericModel:
     m = MassModel.of(rb)
     r, v, a = ca.SX.sym("r", 2), ca.SX.sym("v", 2), ca.SX.sym("a", 2)
     q = _ik_expr(rb, r)
-    J = ca.jacobian(q, r)
-    Jv = ca.mtimes(J, v)
-    # (∂(J v)/∂r)·w = Σ_k (∂J/∂r_k) w_k v = J̇(r, w)·v; with w = v it is J̇ v.
-    Jdot_v = ca.mtimes(ca.jacobian(Jv, r), v)
-    JinvT = ca.inv(J.T)
-    G = m.gravity_moment * rb.g * _cos_q_expr(rb, r)   # cos θ without the angles
+    J, Jdot_v, JinvT, cos_q = _kinematics(rb, r, v)   # without the angles (its docstring)
+    G = m.gravity_moment * rb.g * cos_q
     D = m.I_a * J + m.M * JinvT
     grav = G + m.M * rb.g * ca.mtimes(JinvT, ca.DM([0.0, 1.0]))
     tau = ca.mtimes(D, a) + m.I_a * Jdot_v + grav

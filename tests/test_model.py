@@ -175,28 +175,33 @@ def test_the_workspace_checks_elbow_is_the_angles_one(battery, model):
     """model._elbow (the elbow without atan2/acos/cos/sin, for the workspace check) equals
     (σ e + l1 cos θ, l1 sin θ) with θ from the inverse kinematics, to 1e-13 m, and each
     elbow lies at l1 from its base joint and l2 from the platform joint (three robots); the
-    gravity torque's cos θ without the angles (model._cos_q_expr) is cos of the inverse
-    kinematics' θ to 1e-14."""
+    kinematics from the loop closure (model._kinematics: J, J̇v, J⁻ᵀ and cos θ without the
+    angles) equal the inverse kinematics differentiated (∂θ/∂r, (∂(J v)/∂r) v, inv(Jᵀ),
+    cos θ) to 1e-12 relative, at random velocities."""
     import casadi as ca
 
-    from diamond_ocp.model import _cos_q_expr, _elbow, _ik_expr, _Symbols, robot_vector
+    from diamond_ocp.model import _elbow, _ik_expr, _kinematics, _Symbols, robot_vector
 
     rb = _Symbols()
-    r = ca.SX.sym("r", 2)
+    r, v = ca.SX.sym("r", 2), ca.SX.sym("v", 2)
     q = _ik_expr(rb, r)
-    both = ca.Function("elbows", [r, rb.vector],
+    J_ad = ca.jacobian(q, r)
+    closure = _kinematics(rb, r, v)
+    ad = (J_ad, ca.mtimes(ca.jacobian(ca.mtimes(J_ad, v), r), v), ca.inv(J_ad.T), ca.cos(q))
+    both = ca.Function("elbows", [r, v, rb.vector],
                        [ca.horzcat(*[_elbow(rb, r, s) for s in SIGMA]),
                         ca.horzcat(*[ca.vertcat(s * rb.e + rb.l1 * ca.cos(q[i]),
                                                 rb.l1 * ca.sin(q[i]))
-                                     for i, s in enumerate(SIGMA)]),
-                        _cos_q_expr(rb, r), ca.cos(q)])
+                                     for i, s in enumerate(SIGMA)]), *closure, *ad])
     for problem in list(variants(battery).values())[:3]:
         rob = problem.robot
         e = rob.e_base - rob.e_platform
         for x in workspace_points(model, 50):
-            new, ref, cos_new, cos_ref = (np.asarray(v) for v in both(x, robot_vector(rob)))
+            out = [np.asarray(o) for o in both(x, RNG.standard_normal(2), robot_vector(rob))]
+            new, ref = out[:2]
             np.testing.assert_allclose(new, ref, rtol=0, atol=1e-13)
-            np.testing.assert_allclose(cos_new, cos_ref, rtol=0, atol=1e-14)
+            for got, want in zip(out[2:6], out[6:]):
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.max(np.abs(want)))
             for i, s in enumerate(SIGMA):
                 assert np.hypot(*(new[:, i] - [s * e, 0])) == pytest.approx(rob.l1, abs=1e-12)
                 assert np.hypot(*(new[:, i] - x)) == pytest.approx(rob.l2, abs=1e-12)
