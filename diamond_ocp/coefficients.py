@@ -217,6 +217,13 @@ class PathDynamics:
                 f"path point r = ({r[k, 0]:.4f}, {r[k, 1]:.4f}) m at s = {s[k]:.4f} m is not "
                 "below the base (y < 0 required)")
         m = model_functions().conditioning(np.ascontiguousarray(r), self.robot).T  # (3, n+1)
+        # the usual answer (every point well inside) from a few reductions; anything else
+        # (a NaN included) goes through the tests below, which name the point that fails
+        serial, par = m[:2].min(axis=1), m[2]
+        lo, hi, mag = par.min(), par.max(), np.abs(par).min()
+        if (serial.min() >= SERIAL_MARGIN and mag >= PARALLEL_MARGIN
+                and (lo > 0 or hi < 0)):
+            return
         for i in range(2):
             if np.any(m[i] < 0):
                 k = int(np.argmax(m[i] < 0))
