@@ -69,7 +69,8 @@ class Tables:
         self.s0 = np.ascontiguousarray(starts, dtype=float)
         self.deg1 = np.array([len(m) for m in matrices], dtype=np.int64)
         self.width = matrices[0].shape[1]
-        self.off = np.r_[0, np.cumsum(self.deg1[:-1]) * self.width].astype(np.int64)
+        # (np.r_ costs ~20 µs of a new path's ~0.25 ms set-up)
+        self.off = np.concatenate([[0], np.cumsum(self.deg1[:-1]) * self.width]).astype(np.int64)
         self.M = np.ascontiguousarray(np.concatenate(matrices), dtype=float)
 
     def evaluate(self, s: np.ndarray, cols: int, left: bool) -> np.ndarray | None:
