@@ -79,6 +79,13 @@ class _Symbols:
         self.e = self.e_base - self.e_platform
 
 
+def _recip(x):
+    """1/x as a node of its own that products share: CasADi rewrites y·(1/x) as y/x (a
+    division per product); 2/(2x) is the same number (doubling is exact) and stays one
+    division, each use a multiplication."""
+    return 2 / (2 * x)
+
+
 def _ik_expr(rb, r):
     """Joint angles q (2,) of platform position r (2,) as CasADi expressions."""
     qs = []
@@ -104,14 +111,15 @@ def _conditioning_expr(rb, r):
     """
     rods = []
     out = []
+    inv_l2 = _recip(rb.l2)   # reciprocals once (the workspace check: ~2000 points per path)
     for sigma in SIGMA:
         dx = r[0] - sigma * rb.e
         dy = r[1]
         dist2 = dx * dx + dy * dy
-        k = (dist2 + rb.l1**2 - rb.l2**2) / (2 * rb.l1)
-        out.append(1 - k * k / dist2)  # sin² α, negative when out of reach
+        k = (dist2 + rb.l1**2 - rb.l2**2) * _recip(2 * rb.l1)
+        out.append(1 - k * k * _recip(dist2))  # sin² α, negative when out of reach
     for sigma in SIGMA:
-        rods.append((r - _elbow(rb, r, sigma)) / rb.l2)
+        rods.append((r - _elbow(rb, r, sigma)) * inv_l2)
     sin_rods = rods[0][0] * rods[1][1] - rods[0][1] * rods[1][0]
     return ca.vertcat(out[0], out[1], sin_rods)
 
@@ -121,12 +129,12 @@ def _arm_direction(rb, r, sigma):
     with d = r − (σ e, 0), ρ = |d|, θ = ψ − π/2 + σ α (_ik_expr), u(θ) = (sin(ψ + σα),
     −cos(ψ + σα)) where sin ψ = d_x/ρ, cos ψ = −d_y/ρ, cos α = k/ρ, sin α = √(1 − cos²α)
     (α in [0, π], acos's range); 1/ρ and 1/(2 l1) once each (a division costs several
-    multiplications). tests/test_model.py holds it to the angles' form."""
+    multiplications: _recip). tests/test_model.py holds it to the angles' form."""
     dx = r[0] - sigma * rb.e
     dy = r[1]
     dist2 = dx * dx + dy * dy
-    inv_rho = 1 / ca.sqrt(dist2)
-    k = (dist2 + rb.l1**2 - rb.l2**2) * (1 / (2 * rb.l1))
+    inv_rho = _recip(ca.sqrt(dist2))
+    k = (dist2 + rb.l1**2 - rb.l2**2) * _recip(2 * rb.l1)
     s_psi, c_psi = dx * inv_rho, -dy * inv_rho
     c_al = k * inv_rho
     s_al = ca.sqrt(1 - c_al * c_al)
@@ -151,15 +159,15 @@ def _kinematics(rb, r, v):
 
     and J = diag(1/δ) W (W's rows the w_i), so J⁻ᵀ = diag(δ) W⁻ᵀ with W⁻¹ = adj W / det W.
     The same numbers as the inverse kinematics differentiated (tests/test_model.py, to
-    ~1e-15), in 6 divisions instead of ~50 and no atan2, acos, cos: along a path the model
-    (path_terms) at 1801 points 222 -> 135 µs, its s-derivatives (path_terms_3) 503 -> 273
-    µs, compiled."""
+    ~1e-15), in 6 divisions (_recip) instead of 53 and no atan2, acos, cos: along a path the
+    model (path_terms) at 1801 points 222 -> 137 µs, its s-derivatives (path_terms_3) 503 ->
+    235 µs, compiled."""
     W, delta, inv_delta, jd, cos_q = [], [], [], [], []
     for sigma in SIGMA:
         ux, uy = (_arm_direction(rb, r, sigma)[i] for i in range(2))
         wx, wy = r[0] - (sigma * rb.e + rb.l1 * ux), r[1] - rb.l1 * uy
         d = rb.l1 * (wy * ux - wx * uy)                # l1 w·u⊥
-        inv_d = 1 / d
+        inv_d = _recip(d)
         th_d = (wx * v[0] + wy * v[1]) * inv_d          # θ̇_i
         ewx, ewy = v[0] + rb.l1 * uy * th_d, v[1] - rb.l1 * ux * th_d   # ẇ_i
         jd.append((rb.l1 * th_d * th_d * (wx * ux + wy * uy) + ewx * ewx + ewy * ewy) * inv_d)
@@ -170,7 +178,7 @@ def _kinematics(rb, r, v):
     (w1x, w1y), (w2x, w2y) = W
     J = ca.vertcat(ca.horzcat(w1x * inv_delta[0], w1y * inv_delta[0]),
                    ca.horzcat(w2x * inv_delta[1], w2y * inv_delta[1]))
-    inv_det = 1 / (w1x * w2y - w1y * w2x)
+    inv_det = _recip(w1x * w2y - w1y * w2x)
     JinvT = ca.vertcat(ca.horzcat(delta[0] * w2y * inv_det, -delta[0] * w2x * inv_det),
                        ca.horzcat(-delta[1] * w1y * inv_det, delta[1] * w1x * inv_det))
     return J, ca.vertcat(*jd), JinvT, ca.vertcat(*cos_q)
@@ -202,13 +210,13 @@ def generic_model() -> GenericModel:
     (CasADi's "cse"): the substitutions of r = f(s) into q, J, D and g, and the derivatives,
     repeat the inverse kinematics and its derivatives otherwise. The merge is structural
     (the same operations on the same operands, evaluated once), so the values are the same
-    bits (tests/test_model.py); path_terms 514 -> 201 instructions (82 -> 20 divisions),
-    path_terms_3 1763 -> 466. J, J̇v, J⁻ᵀ and the gravity torque's cos θ come from the loop
+    bits (tests/test_model.py); path_terms 568 -> 214 instructions (28 -> 6 divisions),
+    path_terms_3 1822 -> 472 (113 -> 15). J, J̇v, J⁻ᵀ and the gravity torque's cos θ come from the loop
     closure without the angles (_kinematics), so that path_terms and path_terms_3 need no
     atan2, acos or cos: the angles are path_angles, evaluated where they are asked for
-    (Coefficients.q). Compiled, at 1801 path points (min of 300 calls): path_terms 135 us
-    (288 with the angles, their derivatives and cos θ in it), path_terms_3 273 us (578),
-    path_angles 110 us.
+    (Coefficients.q). Compiled, at 1801 path points (min of 300 calls): path_terms 137 us
+    (288 with the angles, their derivatives and cos θ in it), path_terms_3 235 us (578),
+    path_angles 110 us; the workspace check's conditioning 50 us.
     """
     return _generic_model(cse=True)
 
