@@ -24,7 +24,7 @@ loop over ``active_limits(problem.limits)``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import ClassVar
 
 import numpy as np
@@ -338,24 +338,37 @@ def check_profile(limits, dyn, profile, per_interval: int = 8, extra_t=()) -> Ch
     rate. A profile whose s⃛ is impulsive (constant s̈ per step) is measured with s⃛ = 0."""
     tn = profile.t
     dt = np.diff(tn)
-    frac = (np.arange(per_interval) + 0.5) / per_interval
-    inner = (tn[:-1, None] + dt[:, None] * frac).ravel()
-    k_inner = np.repeat(np.arange(len(dt)), per_interval)
     extra_t = np.asarray(extra_t, dtype=float)
+    frac, k_base, grouping = _sample_layout(len(dt), per_interval)
+    inner = (tn[:-1, None] + dt[:, None] * frac).ravel()
     t = np.clip(np.concatenate([inner, tn, extra_t]), 0.0, profile.duration)
-    k_extra = (np.clip(np.searchsorted(tn, extra_t, side="right") - 1, 0, len(dt) - 1)
-               if len(extra_t) else np.zeros(0, dtype=np.int64))
-    k = np.concatenate([k_inner, np.minimum(np.arange(len(tn)), len(dt) - 1), k_extra])
+    if len(extra_t):
+        k_extra = np.clip(np.searchsorted(tn, extra_t, side="right") - 1, 0, len(dt) - 1)
+        k = np.concatenate([k_base, k_extra])
+        grouping = None
+    else:
+        k = k_base
     s, sd, sdd, sddd = profile.sample(t)
     c = dyn.at(s)   # third-order fields on first use (the path jerk needs none)
+    return measure(limits, c, sd, sdd, sddd, t=t, interval=k, grouping=grouping)
+
+
+@lru_cache(maxsize=64)
+def _sample_layout(n: int, P: int):
+    """check_profile's arrays that depend only on the number of intervals n and the points
+    per interval P (kept per (n, P), read-only): the fractions of an interval's inner
+    samples, the interval of each inner sample and node, and the grouping by interval
+    without a sort (interval i holds its inner samples and node i, the last one node N as
+    well: Check._by_interval's groups, in another order within each; None without
+    intervals)."""
+    frac = (np.arange(P) + 0.5) / P
+    k = np.concatenate([np.repeat(np.arange(n), P), np.minimum(np.arange(n + 1), n - 1)])
     grouping = None
-    if not len(extra_t) and len(dt):
-        # the grouping by interval without a sort: interval i holds its inner samples and
-        # node i, the last one node N as well (Check._by_interval's groups, in another
-        # order within each)
-        n, P = len(dt), per_interval
+    if n:
         groups = np.empty((n, P + 1), dtype=np.int64)
         groups[:, :P] = np.arange(n * P).reshape(n, P)
         groups[:, P] = n * P + np.arange(n)
         grouping = (np.append(groups.ravel(), n * P + n), np.arange(n) * (P + 1), np.arange(n))
-    return measure(limits, c, sd, sdd, sddd, t=t, interval=k, grouping=grouping)
+    for x in (frac, k, *(grouping or ())):
+        x.flags.writeable = False
+    return frac, k, grouping
