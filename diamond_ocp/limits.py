@@ -218,6 +218,12 @@ def min_cols(a: np.ndarray, initial: float) -> np.ndarray:
     return out
 
 
+def squared_norms(g: np.ndarray) -> np.ndarray:
+    """Σ_d g² of a (n, m, d) array of row vectors, (n, m); for scalar rows (d = 1) the
+    squares themselves (the same bits, without numpy's reduction over a length-1 axis)."""
+    return np.square(g[:, :, 0]) if g.shape[2] == 1 else np.sum(g**2, axis=2)
+
+
 def max_cols(a: np.ndarray, initial: float) -> np.ndarray:
     """np.max(a, axis=1, initial=initial), as min_cols."""
     out = np.full(a.shape[0], initial)

@@ -28,7 +28,7 @@ import numpy as np
 from . import mpvc_kernel
 from .coefficients import Coefficients
 from .errors import InfeasibleError
-from .limits import max_cols, min_cols
+from .limits import max_cols, min_cols, squared_norms
 
 A2_ZERO = 1e-12  # |α| below this (in the row's units) counts as a zero-inertia point (eq. 7)
 BISECTION_STEPS = 60  # halvings of b's bracket where norm rows need bisection (2^-60 relative)
@@ -249,7 +249,7 @@ def reachable_b(rows: AccelerationRows, grid: np.ndarray, b_cap: np.ndarray,
 def speed_b_max(c: Coefficients, limit, scale=1.0) -> np.ndarray:
     """Largest b admissible for one speed-level limit ‖g_j‖ ṡ ≤ B (eq. 11), [m²/s²], (n,)."""
     g = limit.coefficients(c)["sd"]                    # (n, m, d)
-    g2 = max_cols(np.sum(g**2, axis=2), -np.inf)
+    g2 = max_cols(squared_norms(g), -np.inf)
     B = limit.bound * np.asarray(scale, dtype=float)
     with np.errstate(divide="ignore"):
         return np.where(g2 > 0, B**2 / g2, np.inf)

@@ -252,3 +252,16 @@ def test_scalar_values_are_the_general_forms(battery):
         got = lim.values(c, sd, sdd, sddd)
         assert got.shape == ref.shape and np.array_equal(got.view(np.int64),
                                                          ref.view(np.int64)), kind.name
+
+
+def test_squared_norms_are_numpys():
+    """limits.squared_norms: Σ_d g² to the bit of numpy's sum over the last axis, for scalar
+    rows (d = 1, where it skips the reduction) and vector rows, with NaN and inf."""
+    rng = np.random.default_rng(5)
+    for d in (1, 2, 3):
+        g = rng.normal(size=(40, 2, d))
+        g[3, 0, 0], g[5, 1, -1] = np.nan, np.inf
+        ref = np.sum(g**2, axis=2)
+        got = L.squared_norms(g)
+        assert got.shape == ref.shape
+        assert np.array_equal(got, ref, equal_nan=True)

@@ -33,6 +33,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from ..limits import squared_norms
 from ..mpvc import speed_b_max
 from . import rows as R
 from .structured import Block, StructuredNLP
@@ -169,7 +170,7 @@ class ConvexNLP:
         cols_i = [ds[:, None]] + [R.columns(lim, mids) for lim in acc]
         for lim in spd:
             g = lim.coefficients(mids)["sd"] / lim.bound   # in units of the bound (rows.py)
-            cols_i.append(np.sum(g**2, axis=2))
+            cols_i.append(squared_norms(g))
         Q_i = np.concatenate(cols_i, axis=1)
         Q_n = (np.concatenate([R.columns(lim, nodes) for lim in acc], axis=1) if acc
                else np.zeros((N + 1, 1)))
