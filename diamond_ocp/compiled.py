@@ -581,6 +581,19 @@ class CompiledLibrary:
         except AttributeError:
             raise AttributeError(f"{self.name}: no C symbol {cname!r} in {self.path}") from None
 
+    def c_functions(self, signatures) -> dict | None:
+        """The C functions of ``signatures`` ((name, argtypes, restype), …) by name, their
+        ctypes signatures set; None where the library is not compiled (the callers' numpy
+        code then runs instead)."""
+        if not self.compiled:
+            return None
+        out = {}
+        for name, args, res in signatures:
+            f = self.symbol(name)
+            f.argtypes, f.restype = args, res
+            out[name] = f
+        return out
+
     def _source(self, extra_c: str) -> str:
         cg = ca.CodeGenerator(self.name, {"with_header": False, "casadi_real": "double",
                                           "casadi_int": "long long"})

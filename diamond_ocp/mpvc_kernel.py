@@ -134,17 +134,10 @@ def _library():
 @lru_cache(maxsize=1)
 def functions() -> dict | None:
     """The C functions by name, or None where the library is not compiled."""
-    lib = _library()
-    if not lib.compiled:
-        return None
-    out = {}
-    for name, args in (("mp_b_max", [_L, _L, _P, _P, _P, _P, ctypes.c_double, _P, _P]),
-                       ("mp_reachable", [_L, _L, _P, _P, _P, _P, ctypes.c_double, _P, _P, _L,
-                                         _P, _P, _P, _P])):
-        f = lib.symbol(name)
-        f.argtypes, f.restype = args, None
-        out[name] = f
-    return out
+    return _library().c_functions((
+        ("mp_b_max", [_L, _L, _P, _P, _P, _P, ctypes.c_double, _P, _P], None),
+        ("mp_reachable", [_L, _L, _P, _P, _P, _P, ctypes.c_double, _P, _P, _L, _P, _P, _P, _P],
+         None)))
 
 
 def _f64(x) -> np.ndarray:

@@ -187,16 +187,8 @@ def _library():
 @lru_cache(maxsize=1)
 def functions() -> dict | None:
     """The C functions by name, or None where the library is not compiled."""
-    lib = _library()
-    if not lib.compiled:
-        return None
-    out = {}
-    for name, args, res in (("lap_interval_time", [_L, _P, _P, _P, _P, _L, _P, _P], _L),
-                            ("lap_sample", [_L, _P, _L] + [_P] * 10, None)):
-        f = lib.symbol(name)
-        f.argtypes, f.restype = args, res
-        out[name] = f
-    return out
+    return _library().c_functions((("lap_interval_time", [_L, _P, _P, _P, _P, _L, _P, _P], _L),
+                                 ("lap_sample", [_L, _P, _L] + [_P] * 10, None)))
 
 
 def _f64(x) -> np.ndarray:
