@@ -192,3 +192,28 @@ def test_broken_limits_are_not_reported_as_optimal(battery):
     assert info.value.result.status is Status.LIMITS_EXCEEDED
     assert "tau_max" in str(info.value) and "%" in str(info.value)
     assert refine.verified(loose) is loose  # against its own limits it keeps them
+
+
+def test_the_bucket_rounding_is_the_greedy_one():
+    """subdivision rounds the added pieces up to a multiple of the bucket a piece at a time,
+    each where it lowers the predicted error most (the first such interval on a tie): its
+    heap over the largest gains gives the pieces of that greedy loop written plainly, on
+    random estimates with zeros and ties, for every bucket size from 1 to 39."""
+    rng = np.random.default_rng(6)
+    p = refine.ORDER
+    for trial in range(400):
+        n_int = int(rng.integers(2, 120))
+        e = np.abs(rng.normal(size=n_int)) ** 2 * 1e-6
+        if trial % 3 == 0:
+            e = np.round(e * 1e7) / 1e7   # ties
+        e[rng.integers(n_int, size=2)] = 0.0
+        step = int(rng.integers(1, 40))
+        n = refine.subdivision(e, 0.3 * e.sum(), step, 10 * n_int)
+        # the plain loop from the pieces before the rounding: strip it, then redo it
+        assert np.sum(n - 1) % step == 0, trial
+        base = refine.subdivision(e, 0.3 * e.sum(), 1, 10 * n_int)
+        ref = base.copy()
+        for _ in range((-int(np.sum(ref - 1))) % step):
+            gain = np.where(ref < refine.MAX_SPLIT, e / ref**p - e / (ref + 1.0)**p, -np.inf)
+            ref[np.argmax(gain)] += 1
+        np.testing.assert_array_equal(n, ref, err_msg=str(trial))

@@ -30,6 +30,7 @@ different kinds.
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import time
 from dataclasses import dataclass
 
@@ -128,7 +129,7 @@ def coarse_of(grid: np.ndarray, keep=()) -> np.ndarray:
     between the nodes at the parameters ``keep`` (the segment joints, and the ends) every
     other node, the last coarse interval of a stretch with an odd count spanning three.
     A stretch of one interval stays one (it has no estimate of its own then)."""
-    fixed = np.flatnonzero(np.isin(grid, np.asarray(keep)) if len(keep) else [])
+    fixed = _nodes_at(grid, np.asarray(keep, dtype=float))
     fixed = np.unique(np.concatenate([[0, len(grid) - 1], fixed])).astype(int)
     take = np.zeros(len(grid), dtype=bool)
     take[fixed] = True
@@ -136,6 +137,15 @@ def coarse_of(grid: np.ndarray, keep=()) -> np.ndarray:
         inner = np.arange(a + 2, b - 1, 2)     # every other node, none next to b
         take[inner] = True
     return grid[take]
+
+
+def _nodes_at(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The indices of the nodes of grid (increasing) equal to one of values, in increasing
+    order: np.flatnonzero(np.isin(grid, values)) by one search (~10x faster here)."""
+    if not len(values) or not len(grid):
+        return np.zeros(0, dtype=np.int64)
+    i = np.minimum(np.searchsorted(grid, values), len(grid) - 1)
+    return np.unique(i[grid[i] == values])
 
 
 def bisect(grid: np.ndarray, which: np.ndarray) -> np.ndarray:
@@ -147,8 +157,7 @@ def bisect(grid: np.ndarray, which: np.ndarray) -> np.ndarray:
 def times_at(profile, s: np.ndarray) -> np.ndarray:
     """The times [s] at which a profile passes the path parameters s, which are nodes of
     the profile (exact: its node times)."""
-    k = np.searchsorted(profile.s, s)
-    k = np.clip(k, 0, len(profile.s) - 1)
+    k = np.minimum(np.searchsorted(profile.s, s), len(profile.s) - 1)   # (np.clip: slower)
     return profile.t[k]
 
 
@@ -222,9 +231,26 @@ def subdivision(local: np.ndarray, target: float, step: int, cap: int) -> np.nda
     room = cap - len(e)
     while np.sum(n - 1) > room and np.any(n > 1):   # over the cap: the smallest splits go
         n[np.argmin(np.where(n > 1, e, np.inf))] -= 1
-    for _ in range((-int(np.sum(n - 1))) % step):  # round up to the bucket size
+    # round up to the bucket size, a piece at a time where it gains most (the first such
+    # interval on a tie): np.argmax of the gains after each piece, by a heap of the
+    # intervals whose gain is among the `extra` largest (a piece lowers its interval's gain,
+    # so no other can be the largest within `extra` pieces while one of those is left)
+    extra = (-int(np.sum(n - 1))) % step
+    if extra:
         gain = np.where(n < MAX_SPLIT, e / n**p - e / (n + 1.0)**p, -np.inf)
-        n[np.argmax(gain)] += 1
+        cand = np.arange(len(gain))
+        if extra < len(gain):
+            kth = np.partition(gain, len(gain) - extra)[len(gain) - extra]
+            top = np.flatnonzero(gain >= kth)
+            cand = top if len(top) >= extra else cand   # (NaN gains: every interval)
+        heap = list(zip((-gain[cand]).tolist(), cand.tolist()))
+        heapq.heapify(heap)
+        for _ in range(extra):
+            _, k = heapq.heappop(heap)
+            n[k] += 1
+            g = (float(e[k] / n[k]**p - e[k] / (n[k] + 1.0)**p) if n[k] < MAX_SPLIT
+                 else -np.inf)
+            heapq.heappush(heap, (-g, k))
     return n
 
 
