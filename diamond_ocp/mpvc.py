@@ -178,7 +178,12 @@ class AccelerationRows:
 
     def static_ok(self) -> np.ndarray:
         """Whether b = 0 is admissible at each point (n,): b_max's second answer without
-        the curve (a solve that needs no starting guess from it)."""
+        the curve (a solve that needs no starting guess from it; with scalar rows alone
+        b_max's own, in C: both at once cost less there than this in numpy)."""
+        if not self.u.shape[1]:
+            fast = mpvc_kernel.b_max(self.alpha, self.beta, self.gamma, self.bound, A2_ZERO)
+            if fast is not None:
+                return fast[1]
         return self._static(self._half_lines(slopes=False)[1])
 
     def b_max(self):

@@ -34,8 +34,9 @@ def _equal(x, y):
 @compiled
 @pytest.mark.parametrize("N", [50, 200])
 def test_the_c_mpvc_and_start_are_numpys_on_the_task_kinds(battery, monkeypatch, N):
-    """b_max, static_ok and reachable_b at the nodes and midpoints of every test task kind
-    (scalar rows only: torque; the joint speed is a cap on b)."""
+    """b_max, static_ok (b_max's second answer, and AccelerationRows.static_ok) and
+    reachable_b at the nodes and midpoints of every test task kind (scalar rows only:
+    torque; the joint speed is a cap on b)."""
     for name, q in kinds(battery).items():
         dyn = PathDynamics(q)
         limits = convex_limits(q)
@@ -45,6 +46,8 @@ def test_the_c_mpvc_and_start_are_numpys_on_the_task_kinds(battery, monkeypatch,
         assert not rows.u.shape[1]
         (b, ok), (b_ref, ok_ref) = _both(monkeypatch, rows.b_max)
         assert _equal(b, b_ref) and _equal(ok, ok_ref), name
+        static, static_ref = _both(monkeypatch, rows.static_ok)   # a warm solve's check
+        assert _equal(static, static_ref) and _equal(static, ok_ref), name
         cap = np.minimum(mp.mpvc(c, limits, rows).sd_max[0::2] ** 2, 1e6)
         cap[[0, -1]] = 0.0
         fast, ref = _both(monkeypatch, lambda: mp.reachable_b(rows.every_other(0), grid, cap))
