@@ -9,7 +9,8 @@
     planner = Planner(problem)           # reusable, for one task per pick
     result = planner.plan(pick=(-0.15, -0.72), place=(0.2, -0.72))
 
-Heavy imports (CasADi, matplotlib) happen inside the functions that need them.
+The import loads numpy, PyYAML and CasADi; matplotlib and MuJoCo are imported inside
+the functions that need them.
 """
 
 from .config import Problem, load_config, problem_from_dict
