@@ -125,8 +125,11 @@ def evaluate(path: Path, robot: np.ndarray, s, side: str = "right") -> Coefficie
 
 
 def _angles(flat: np.ndarray, robot: np.ndarray) -> np.ndarray:
-    """The joint angles of evaluate's Coefficients (their angles loader)."""
-    return model_functions().path_angles(flat, robot)
+    """The joint angles of evaluate's Coefficients (their angles loader), read-only (the
+    Coefficients of _fine are shared)."""
+    q = model_functions().path_angles(flat, robot)
+    q.flags.writeable = False
+    return q
 
 
 def _every_other_field(c: Coefficients, name: str, start: int) -> np.ndarray:
@@ -150,7 +153,8 @@ def _fine(robot, path_spec) -> Coefficients:
     path = build_path(path_spec)
     c = evaluate(path, robot_vector(robot), _check_grid(path))
     for name in BASE_FIELDS:  # shared by every PathDynamics of this task
-        getattr(c, name).flags.writeable = False
+        if name in c.__dict__:  # (the angles on first use: read-only too, _angles)
+            c.__dict__[name].flags.writeable = False
     return c
 
 

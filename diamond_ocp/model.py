@@ -160,11 +160,12 @@ def _kinematics(rb, r, v):
     and J = diag(1/δ) W (W's rows the w_i), so J⁻ᵀ = diag(δ) W⁻ᵀ with W⁻¹ = adj W / det W.
     The same numbers as the inverse kinematics differentiated (tests/test_model.py, to
     ~1e-15), in 6 divisions (_recip) instead of 53 and no atan2, acos, cos: along a path the
-    model (path_terms) at 1801 points 222 -> 137 µs, its s-derivatives (path_terms_3) 503 ->
-    235 µs, compiled."""
+    model (path_terms) at 1801 points 204 -> 137 µs, its s-derivatives (path_terms_3) 464 ->
+    235 µs, compiled (288 and 578 µs with the angles, their derivatives and cos θ in them)."""
     W, delta, inv_delta, jd, cos_q = [], [], [], [], []
     for sigma in SIGMA:
-        ux, uy = (_arm_direction(rb, r, sigma)[i] for i in range(2))
+        u = _arm_direction(rb, r, sigma)
+        ux, uy = u[0], u[1]
         wx, wy = r[0] - (sigma * rb.e + rb.l1 * ux), r[1] - rb.l1 * uy
         d = rb.l1 * (wy * ux - wx * uy)                # l1 w·u⊥
         inv_d = _recip(d)

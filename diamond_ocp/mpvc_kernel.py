@@ -2,9 +2,9 @@
 (mpvc.AccelerationRows.b_max and mpvc.reachable_b) in C, one point at a time.
 
 mpvc.py keeps the same formulas in numpy, vectorised over the points: they are the
-reference of the tests (tests/test_mpvc.py) and the code wherever norm rows are present
+reference of the tests (tests/test_mpvc_kernel.py) and the code wherever norm rows are present
 (their bisection stays in numpy) or no C compiler works. The operations are numpy's, term
-by term in the same order (no contraction: the flags below), and the minima and maxima
+by term in the same order (no contraction: compiled.BASE_FLAGS), and the minima and maxima
 numpy's NaN-propagating ones, so the values are the same (a zero's sign aside, which no
 later operation reads: it is squared, clipped or added to). A new convex task at N = 200
 takes these at its 401 nodes and midpoints and its 201 nodes: ~20 array operations per

@@ -198,7 +198,7 @@ def test_the_bucket_rounding_is_the_greedy_one():
     """subdivision rounds the added pieces up to a multiple of the bucket a piece at a time,
     each where it lowers the predicted error most (the first such interval on a tie): its
     heap over the largest gains gives the pieces of that greedy loop written plainly, on
-    random estimates with zeros and ties, for every bucket size from 1 to 39."""
+    random estimates with zeros, ties and a NaN, for every bucket size from 1 to 39."""
     rng = np.random.default_rng(6)
     p = refine.ORDER
     for trial in range(400):
@@ -207,11 +207,14 @@ def test_the_bucket_rounding_is_the_greedy_one():
         if trial % 3 == 0:
             e = np.round(e * 1e7) / 1e7   # ties
         e[rng.integers(n_int, size=2)] = 0.0
+        target = 0.3 * e.sum()
+        if trial % 50 == 0:
+            e[rng.integers(n_int)] = np.nan   # (the plain loop itself then)
         step = int(rng.integers(1, 40))
-        n = refine.subdivision(e, 0.3 * e.sum(), step, 10 * n_int)
+        n = refine.subdivision(e, target, step, 10 * n_int)
         # the plain loop from the pieces before the rounding: strip it, then redo it
         assert np.sum(n - 1) % step == 0, trial
-        base = refine.subdivision(e, 0.3 * e.sum(), 1, 10 * n_int)
+        base = refine.subdivision(e, target, 1, 10 * n_int)
         ref = base.copy()
         for _ in range((-int(np.sum(ref - 1))) % step):
             gain = np.where(ref < refine.MAX_SPLIT, e / ref**p - e / (ref + 1.0)**p, -np.inf)

@@ -238,11 +238,15 @@ def subdivision(local: np.ndarray, target: float, step: int, cap: int) -> np.nda
     extra = (-int(np.sum(n - 1))) % step
     if extra:
         gain = np.where(n < MAX_SPLIT, e / n**p - e / (n + 1.0)**p, -np.inf)
+        if np.isnan(gain).any():   # (no order for a heap: the plain loop)
+            for _ in range(extra):
+                n[np.argmax(gain)] += 1
+                gain = np.where(n < MAX_SPLIT, e / n**p - e / (n + 1.0)**p, -np.inf)
+            return n
         cand = np.arange(len(gain))
         if extra < len(gain):
             kth = np.partition(gain, len(gain) - extra)[len(gain) - extra]
-            top = np.flatnonzero(gain >= kth)
-            cand = top if len(top) >= extra else cand   # (NaN gains: every interval)
+            cand = np.flatnonzero(gain >= kth)
         heap = list(zip((-gain[cand]).tolist(), cand.tolist()))
         heapq.heapify(heap)
         for _ in range(extra):
