@@ -180,18 +180,23 @@ class AccelerationRows:
         """Whether b = 0 is admissible at each point (n,): b_max's second answer without
         the curve (a solve that needs no starting guess from it; with scalar rows alone
         b_max's own, in C: both at once cost less there than this in numpy)."""
-        if not self.u.shape[1]:
-            fast = mpvc_kernel.b_max(self.alpha, self.beta, self.gamma, self.bound, A2_ZERO)
-            if fast is not None:
-                return fast[1]
+        fast = self._b_max_c()
+        if fast is not None:
+            return fast[1]
         return self._static(self._half_lines(slopes=False)[1])
+
+    def _b_max_c(self):
+        """b_max's (b_max, static_ok) from the C kernel where every row is scalar (the same
+        values as the numpy code: mpvc_kernel.py), else None."""
+        if self.u.shape[1]:
+            return None
+        return mpvc_kernel.b_max(self.alpha, self.beta, self.gamma, self.bound, A2_ZERO)
 
     def b_max(self):
         """Largest admissible b [m²/s²] (n,) and whether b = 0 is admissible (n,)."""
-        if not self.u.shape[1]:
-            fast = mpvc_kernel.b_max(self.alpha, self.beta, self.gamma, self.bound, A2_ZERO)
-            if fast is not None:   # in C: the same values (mpvc_kernel.py)
-                return fast
+        fast = self._b_max_c()
+        if fast is not None:
+            return fast
         K, E = self._half_lines()
         with np.errstate(divide="ignore", invalid="ignore"):
             ub = np.where(K > 0, E / K, np.inf)

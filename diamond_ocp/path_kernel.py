@@ -54,12 +54,9 @@ _L = ctypes.c_longlong
 @lru_cache(maxsize=1)
 def _function():
     lib = CompiledLibrary("diamond_path", [], extra_c=_C, opt_flags=OPT_FLAGS, warn=False)
-    if not lib.compiled:
-        return None
-    f = lib.symbol("ppoly_eval")
-    f.argtypes = [_L, _P, _L, _P, _P, _P, _P, _L, _L, ctypes.c_int, _P]
-    f.restype = None
-    return f
+    fns = lib.c_functions((("ppoly_eval", [_L, _P, _L, _P, _P, _P, _P, _L, _L, ctypes.c_int, _P],
+                            None),))
+    return None if fns is None else fns["ppoly_eval"]
 
 
 class Tables:

@@ -1370,11 +1370,7 @@ def band() -> BandKernel:
 @lru_cache(maxsize=1)
 def library():
     """The iteration's C functions by name, or None without a compiler."""
-    lib = compiled_library()
-    if not lib.compiled:
-        return None
-    out = {}
-    for name, args, res in (
+    return compiled_library().c_functions((
             ("ws_prepare", [ctypes.POINTER(Workspace), ctypes.c_double, ctypes.c_double,
                             ctypes.POINTER(_L)], ctypes.c_int),
             ("ws_direction", [ctypes.POINTER(Workspace), ctypes.c_int, ctypes.c_int], None),
@@ -1399,11 +1395,7 @@ def library():
             ("ws_theta_phi", [ctypes.POINTER(Workspace), _P, _P, ctypes.c_double,
                               ctypes.c_double, _P], None),
             ("plan_build", [_L, _P, _L, _L, _P, _L, _P, _P, _P, _P, _P, _P, _P, _P, _P],
-             None)):
-        f = lib.symbol(name)
-        f.argtypes, f.restype = args, res
-        out[name] = f
-    return out
+             None)))
 
 
 def address(a: np.ndarray) -> int:

@@ -66,11 +66,6 @@ def initial_b(grid: np.ndarray, rows: AccelerationRows, sd_max: np.ndarray) -> n
     return START_SCALE * b
 
 
-def _every_other(c, start: int):
-    """The Coefficients of every other point of c, from ``start``."""
-    return c.every_other(start)
-
-
 def backoff_factors(check, limits, n_intervals: int, factors: dict) -> dict | None:
     """New bound factors per limit and interval where the check found an excess above
     BACKOFF_TOL, or None where none did. An acceleration-level bound moves in by
@@ -146,7 +141,7 @@ def _solve(problem, dyn, solvers, grid, backoff: bool = True, fallback: bool = T
     # where its rows would be infeasible), the starting guess and the NLP's parameters
     both = dyn.at(np.sort(np.concatenate([grid, grid[:-1] + 0.5 * np.diff(grid)])))
     rows_both = AccelerationRows.of(both, limits)   # for the check and the guess
-    nodes, mids = _every_other(both, 0), _every_other(both, 1)
+    nodes, mids = both.every_other(0), both.every_other(1)
     moved = warm.onto(nlp.nlp, grid) if warm is not None else None
     if moved is not None:   # the static check alone: no guess from the MPVC needed
         check_static(dyn, limits, both, rows_both.static_ok())

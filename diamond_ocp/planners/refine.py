@@ -237,11 +237,14 @@ def subdivision(local: np.ndarray, target: float, step: int, cap: int) -> np.nda
     # so no other can be the largest within `extra` pieces while one of those is left)
     extra = (-int(np.sum(n - 1))) % step
     if extra:
-        gain = np.where(n < MAX_SPLIT, e / n**p - e / (n + 1.0)**p, -np.inf)
+        def gains():   # of one more piece on each interval (−inf where it has MAX_SPLIT)
+            return np.where(n < MAX_SPLIT, e / n**p - e / (n + 1.0)**p, -np.inf)
+
+        gain = gains()
         if np.isnan(gain).any():   # (no order for a heap: the plain loop)
             for _ in range(extra):
                 n[np.argmax(gain)] += 1
-                gain = np.where(n < MAX_SPLIT, e / n**p - e / (n + 1.0)**p, -np.inf)
+                gain = gains()
             return n
         cand = np.arange(len(gain))
         if extra < len(gain):
