@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from diamond_ocp.plan import solve
+from diamond_ocp.errors import SolverError
+from diamond_ocp.plan import Planner, solve
+from diamond_ocp.planners import jerk as J
 
 from .conftest import variants
 
@@ -143,3 +145,52 @@ def test_jerk_start_inside_the_limits_keeps_the_solve_short(jerk_cases):
         r = solve(problem.replace(solver={"tol": None}), "jerk", 200)
         assert r.info["attempts"] == [("fast", "Solve_Succeeded", r.iterations)], name
         assert r.iterations < 60, (name, r.iterations)
+
+
+@pytest.fixture(scope="module")
+def sequenced(battery):
+    """The battery task and the heavy-payload variant on fixed grids of 800 and 400
+    intervals, the fast solver's sequenced solves (planners.jerk.solve_jerk_sequenced)."""
+    tasks = {"battery": (battery, 800),
+             "heavy_payload_weak_motor": (variants(battery)["heavy_payload_weak_motor"], 400)}
+    return {k: (p.replace(solver={"tol": None}), n, Planner(nlp_solver="fast", cache=0)
+                .solve(p.replace(solver={"tol": None}), "jerk", n)) for k, (p, n) in tasks.items()}
+
+
+def test_grid_sequencing_reaches_the_cold_solves_optimum(sequenced, monkeypatch):
+    """A jerk solve on N ≥ SEQUENCE_MIN_N intervals starts warm from the solve on every
+    SEQUENCE_FACTOR-th node of its grid: the same NLP from another start, so the same T as
+    the cold solve on the same grid (measured ≤ 2.6e-10 apart at N ≥ 800 on twenty tasks;
+    at N = 400 up to 9.1e-9, where the cold T was the one 8.7e-9 from Ipopt's), in fewer
+    iterations on the grid (battery N = 800: 12 against 26; heavy payload N = 400: 23
+    against 32; deterministic counts)."""
+    monkeypatch.setattr(J, "SEQUENCE_MIN_N", 10**9)
+    for name, (problem, n, r) in sequenced.items():
+        assert r.info["coarse_start"]["N"] == n // J.SEQUENCE_FACTOR, name
+        assert r.info["attempts"] == [("fast", "Solve_Succeeded", r.iterations)], name
+        cold = Planner(nlp_solver="fast", cache=0).solve(problem, "jerk", n)
+        assert "coarse_start" not in cold.info
+        assert abs(r.traversal_time / cold.traversal_time - 1) < 2e-8, name
+        assert r.iterations < cold.iterations, (name, r.iterations, cold.iterations)
+
+
+def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):
+    """Where the coarse solve fails, the grid's solve is the cold one (and Ipopt, the
+    reference, always solves cold)."""
+    problem, n, r = sequenced["heavy_payload_weak_motor"]
+    real = J.solve_jerk_on
+
+    def coarse_fails(problem, grid, *args, **kwargs):
+        if len(grid) - 1 < n:
+            raise SolverError("forced coarse failure")
+        return real(problem, grid, *args, **kwargs)
+
+    monkeypatch.setattr(J, "solve_jerk_on", coarse_fails)
+    cold = Planner(nlp_solver="fast", cache=0).solve(problem, "jerk", n)
+    assert "coarse_start" not in cold.info
+    assert abs(cold.traversal_time / r.traversal_time - 1) < 2e-8
+    seen = []
+    monkeypatch.setattr(J, "solve_jerk_on", lambda problem, grid, *a, **k: (
+        seen.append(len(grid) - 1), real(problem, grid, *a, **k))[1])
+    ipopt = Planner(nlp_solver="ipopt", cache=0).solve(problem, "jerk", n)
+    assert seen == [n] and "coarse_start" not in ipopt.info

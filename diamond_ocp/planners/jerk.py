@@ -10,6 +10,15 @@ pulling a trajectory far outside the jerk limit (where the convex solution is) b
 To the tolerance (refine.py) every solve after the first starts warm from the last jerk
 solution on another grid, at its own speed (no slowing down): the refined solve then takes
 ~14–29 iterations instead of ~37–49 (nlp/fast.py, WARM_MU_BARRIER).
+
+Grid sequencing: where the fast solver solves, the first jerk solve on a grid of N ≥
+SEQUENCE_MIN_N intervals is preceded by one on every SEQUENCE_FACTOR-th node of that grid,
+and starts warm from it (solve_jerk_sequenced). It is the same NLP from another start: the
+cold solve's iterations grow with N (median 26.5 at N = 400, 39 at 3200, on the tasks of
+SEQUENCE_FACTOR's comment), the warm solve's much less (20 and 21, after 22–27 on the
+coarse grid). The cold start's jerk rows are violated in proportion to N, at the convex
+solution's acceleration jumps; a start smoothed to keep them took more iterations, not
+fewer (N = 800: 1.4–1.7 times as many).
 """
 
 from __future__ import annotations
@@ -40,6 +49,16 @@ RAMP_GROWTH = 1.5     # growth of the interval durations away from the ends
 # can cost ~h/2 ≈ 3e-5 s), and much shorter intervals beside the uniform ones leave the
 # NLP badly scaled.
 RAMP_FLOOR = 0.05
+# Grid sequencing (module docstring). Measured on the ten test task kinds and ten bench
+# tasks (new place points), iteration work (the fine solve's iterations plus the coarse
+# one's / SEQUENCE_FACTOR) against the cold solve: N = 400 0.77, 800 0.64, 1600 0.58,
+# 3200 0.61; factor 2: 0.95–0.87, 4: 0.81–0.67, 16 at N ≥ 1600: 0.57–0.59; at N = 200 (a
+# coarse grid of 25 or 50) 0.95, not worth a second solve. T the same to 2.6e-10 at
+# N ≥ 800; at N = 400 up to 9.1e-9 apart on five tasks, where the sequenced T is the one
+# within 1.4e-10 of Ipopt's (battery task) and the cold one 8.7e-9 from it. Wall time of
+# a new task, paired: 0.93 (N = 400), 0.82 (800), 0.76 (1600), 0.73 (3200).
+SEQUENCE_MIN_N = 400
+SEQUENCE_FACTOR = 8
 
 
 def time_grid(profile, N: int, ramp_start: float, ramp_end: float, joints=(), dense=None):
@@ -94,15 +113,20 @@ def plan_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
     start = JerkStart.of(problem, N, dyn, solvers)
     tol = problem.solver.tol
     if tol is None:
-        result = refine.verified(solve_jerk_on(problem, start.grid, start, dyn, solvers))
+        result = refine.verified(solve_jerk_sequenced(problem, start.grid, start, dyn,
+                                                      solvers))
         return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
     last: dict = {}
 
     def solve(g, role, fallback):
         # every solve after the first starts warm from the last one on the refinement's
-        # grids (the coarse solve of the estimate is no start for the others)
-        r = solve_jerk_on(problem, g, start, dyn, solvers, fallback=fallback,
-                          warm=last.get("result"))
+        # grids (the coarse solve of the estimate is no start for the others); the first
+        # (the main one) is sequenced
+        warm = last.get("result")
+        if warm is None:
+            r = solve_jerk_sequenced(problem, g, start, dyn, solvers, fallback=fallback)
+        else:
+            r = solve_jerk_on(problem, g, start, dyn, solvers, fallback=fallback, warm=warm)
         if role != "estimate":
             last["result"] = r
         return r
@@ -121,8 +145,31 @@ def solve_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
     solvers = solvers or Solvers()
     dyn = dyn or PathDynamics(problem)
     start = JerkStart.of(problem, N, dyn, solvers)
-    result = solve_jerk_on(problem, start.grid, start, dyn, solvers)
+    result = solve_jerk_sequenced(problem, start.grid, start, dyn, solvers)
     return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
+
+
+def solve_jerk_sequenced(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
+                         fallback: bool = True) -> Result:
+    """solve_jerk_on from the start, cold; but where the fast solver solves and the grid
+    has N ≥ SEQUENCE_MIN_N intervals, first on every SEQUENCE_FACTOR-th of its nodes (N //
+    SEQUENCE_FACTOR intervals, the first attempt alone) and then on the grid, warm from
+    that solution (module docstring). Where the coarse solve fails, the grid's solve is
+    the cold one. The Result's info["coarse_start"] holds the coarse solve's N and
+    iterations; its iterations are the grid's solve's."""
+    N = len(grid) - 1
+    if N < SEQUENCE_MIN_N or solvers.nlp_solver != "fast":
+        return solve_jerk_on(problem, grid, start, dyn, solvers, fallback=fallback)
+    nodes = np.round(np.linspace(0, N, N // SEQUENCE_FACTOR + 1)).astype(int)
+    try:
+        coarse = solve_jerk_on(problem, grid[nodes], start, dyn, solvers, fallback=False)
+    except (InfeasibleError, SolverError):
+        return solve_jerk_on(problem, grid, start, dyn, solvers, fallback=fallback)
+    result = solve_jerk_on(problem, grid, start, dyn, solvers, fallback=fallback,
+                           warm=coarse)
+    return dataclasses.replace(result, info={
+        **result.info, "coarse_start": {"N": len(nodes) - 1,
+                                        "iterations": coarse.iterations}})
 
 
 @dataclass(frozen=True)
