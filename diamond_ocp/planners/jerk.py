@@ -249,8 +249,9 @@ def solve_jerk_on(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
     max_iter = problem.solver.max_iter
     cap = min(max_iter, JERK_PRIMARY_MAX_ITER)
     # the fast solver's second option set before Ipopt: on the velocity-bound test task at
-    # N = 3200 the fast "jerk" attempt fails (its line search, 62 iterations) and its
-    # "jerk_fallback" converges in 71 (4 s in all), where Ipopt took 130 iterations, 55 s
+    # N = 3200, cold, the fast "jerk" attempt failed (its line search, 62 iterations) and its
+    # "jerk_fallback" converged in 71 (4 s in all), where Ipopt took 130 iterations, 55 s
+    # (sequenced, the first attempt converges there: 20 iterations)
     sol, attempts = solvers.solve_in_turn(
         nlp.nlp, data, [("jerk", cap, cap, warm), ("jerk_fallback", cap, max_iter, None)],
         fallback)
