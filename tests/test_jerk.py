@@ -194,3 +194,21 @@ def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):
         seen.append(len(grid) - 1), real(problem, grid, *a, **k))[1])
     ipopt = Planner(nlp_solver="ipopt", cache=0).solve(problem, "jerk", n)
     assert seen == [n] and "coarse_start" not in ipopt.info
+
+
+def test_grid_sequencing_solves_fine_grids_with_a_joint_jerk_limit(battery):
+    """A joint-jerk limit at 0.3 times the peak of the solution without it (the 1 kHz
+    difference quotient of θ̈ at N = 800: 50 855 rad/s³) on a fixed grid of 1600 intervals:
+    sequenced, the fast solver's first attempt converges (22 iterations after 42 on the
+    coarse grid, 0.4 s); cold, both of its option sets failed (the line search, 163 and
+    176 iterations) and Ipopt needed 400 + 1772 iterations, 501 s. max_iter caps a
+    regression's Ipopt attempts."""
+    problem = battery.replace(limits={"joint_jerk_max": 0.3 * 50855.0},
+                              solver={"tol": None, "max_iter": 300})
+    r = Planner(nlp_solver="fast", cache=0).solve(problem, "jerk", 1600)
+    assert r.info["attempts"] == [("fast", "Solve_Succeeded", r.iterations)]
+    assert r.info["coarse_start"]["N"] == 200
+    d = r.sample()
+    for k in (1, 2):   # the joint jerk held between the nodes too (the 1 kHz quotient)
+        jj = np.abs(np.diff(d[f"qdd{k}"]) / np.diff(d["t"]))
+        assert np.max(jj) <= problem.limits.joint_jerk_max * (1 + LIMIT_TOL)
