@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from diamond_ocp.errors import SolverError
+from diamond_ocp.nlp.fast import FastSolver
 from diamond_ocp.plan import Planner, solve
 from diamond_ocp.planners import jerk as J
 
@@ -175,8 +176,9 @@ def test_grid_sequencing_reaches_the_cold_solves_optimum(sequenced, monkeypatch)
 
 
 def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):
-    """Where the coarse solve fails, the grid's solve is the cold one (and Ipopt, the
-    reference, always solves cold)."""
+    """Where the coarse solve fails, the grid's solve is the cold one; Ipopt, the
+    reference, always solves cold, also where it solves for a fast solver without its C
+    kernel."""
     problem, n, r = sequenced["heavy_payload_weak_motor"]
     real = J.solve_jerk_on
 
@@ -194,6 +196,11 @@ def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):
         seen.append(len(grid) - 1), real(problem, grid, *a, **k))[1])
     ipopt = Planner(nlp_solver="ipopt", cache=0).solve(problem, "jerk", n)
     assert seen == [n] and "coarse_start" not in ipopt.info
+    # nor where the fast solver has no C kernel (Ipopt then solves every NLP)
+    seen.clear()
+    monkeypatch.setattr(FastSolver, "available", property(lambda self: False))
+    r = Planner(nlp_solver="fast", cache=0).solve(problem, "jerk", n)
+    assert seen == [n] and r.nlp_solver == "ipopt" and "coarse_start" not in r.info
 
 
 def test_grid_sequencing_solves_fine_grids_with_a_joint_jerk_limit(battery):

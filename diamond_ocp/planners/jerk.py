@@ -151,14 +151,15 @@ def solve_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
 
 def solve_jerk_sequenced(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
                          fallback: bool = True) -> Result:
-    """solve_jerk_on from the start, cold; but where the fast solver solves and the grid
-    has N ≥ SEQUENCE_MIN_N intervals, first on every SEQUENCE_FACTOR-th of its nodes (N //
-    SEQUENCE_FACTOR intervals, the first attempt alone) and then on the grid, warm from
-    that solution (module docstring). Where the coarse solve fails, the grid's solve is
+    """solve_jerk_on from the start, cold; but where the fast solver solves (configured,
+    and its C kernel compiled) and the grid has N ≥ SEQUENCE_MIN_N intervals, first on
+    every SEQUENCE_FACTOR-th of its nodes (N // SEQUENCE_FACTOR intervals, the first
+    attempt alone) and then on the grid, warm from that solution (module docstring). Where the coarse solve fails, the grid's solve is
     the cold one. The Result's info["coarse_start"] holds the coarse solve's N and
     iterations; its iterations are the grid's solve's."""
     N = len(grid) - 1
-    if N < SEQUENCE_MIN_N or solvers.nlp_solver != "fast":
+    if N < SEQUENCE_MIN_N or solvers.nlp_solver != "fast" or not solvers.fast.available:
+        # (without its C kernel Ipopt solves every NLP: cold, as the reference)
         return solve_jerk_on(problem, grid, start, dyn, solvers, fallback=fallback)
     nodes = np.round(np.linspace(0, N, N // SEQUENCE_FACTOR + 1)).astype(int)
     try:
