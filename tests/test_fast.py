@@ -66,15 +66,16 @@ def test_norm_rows_solve_on_every_grid(battery, planners, N):
 
 
 def captured_nlp(problem, method: str, option_set: str):
-    """The NLP and its data of the first solve with option_set on the largest grid as the
-    planner of method builds them (fast pipeline): a jerk solve on N ≥
-    planners.jerk.SEQUENCE_MIN_N intervals is preceded by one on a coarser grid."""
+    """The NLP and its data of the first solve with option_set on the configured grid
+    (problem.solver.N intervals) as the planner of method builds them (fast pipeline): a
+    jerk solve on N ≥ planners.jerk.SEQUENCE_MIN_N intervals is preceded by one on a
+    coarser grid, and with solver.tol set finer grids follow."""
     seen = {}
     real = S.Solvers.solve_in_turn   # every solve goes through it
 
     def spy(self, nlp, data, tries, fallback=True):
         for t in tries:
-            seen.setdefault((t[0], nlp.n_x), (nlp, data))
+            seen.setdefault((t[0], len(data.grid) - 1), (nlp, data))
         return real(self, nlp, data, tries, fallback)
 
     S.Solvers.solve_in_turn = spy
@@ -82,7 +83,7 @@ def captured_nlp(problem, method: str, option_set: str):
         Planner(nlp_solver="fast").solve(problem, method)
     finally:
         S.Solvers.solve_in_turn = real
-    return seen[max(k for k in seen if k[0] == option_set)]
+    return seen[(option_set, problem.solver.N)]
 
 
 def _captured_jerk_nlp(problem):

@@ -182,14 +182,17 @@ def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):
     problem, n, r = sequenced["heavy_payload_weak_motor"]
     real = J.solve_jerk_on
 
+    failed = []
+
     def coarse_fails(problem, grid, *args, **kwargs):
         if len(grid) - 1 < n:
+            failed.append(len(grid) - 1)
             raise SolverError("forced coarse failure")
         return real(problem, grid, *args, **kwargs)
 
     monkeypatch.setattr(J, "solve_jerk_on", coarse_fails)
     cold = Planner(nlp_solver="fast", cache=0).solve(problem, "jerk", n)
-    assert "coarse_start" not in cold.info
+    assert failed == [n // J.SEQUENCE_FACTOR] and "coarse_start" not in cold.info
     assert abs(cold.traversal_time / r.traversal_time - 1) < 2e-8
     seen = []
     monkeypatch.setattr(J, "solve_jerk_on", lambda problem, grid, *a, **k: (

@@ -13,7 +13,10 @@ solution on another grid, at its own speed (no slowing down): the refined solve 
 
 Grid sequencing: where the fast solver solves, the first jerk solve on a grid of N ≥
 SEQUENCE_MIN_N intervals is preceded by one on every SEQUENCE_FACTOR-th node of that grid,
-and starts warm from it (solve_jerk_sequenced). It is the same NLP from another start: the
+and starts warm from it (solve_jerk_sequenced). It is the same NLP from another start (T
+the same as the cold solve's where both reach the tolerance; where the cold one stops at
+the acceptable level it can end farther from Ipopt's: tau_rate_max 300 N m/s at N = 800,
+cold 6.8e-6 off after 243 iterations, sequenced 3.3e-9): the
 cold solve's iterations grow with N (median 26.5 at N = 400, 39 at 3200, on the tasks of
 SEQUENCE_FACTOR's comment), the warm solve's much less (20 and 21, after 22–27 on the
 coarse grid). The cold start's jerk rows are violated in proportion to N, at the convex
@@ -154,8 +157,10 @@ def solve_jerk_sequenced(problem, grid: np.ndarray, start: JerkStart, dyn, solve
     """solve_jerk_on from the start, cold; but where the fast solver solves (configured,
     and its C kernel compiled) and the grid has N ≥ SEQUENCE_MIN_N intervals, first on
     every SEQUENCE_FACTOR-th of its nodes (N // SEQUENCE_FACTOR intervals, the first
-    attempt alone) and then on the grid, warm from that solution (module docstring). Where the coarse solve fails, the grid's solve is
-    the cold one. The Result's info["coarse_start"] holds the coarse solve's N and
+    attempt alone) and then on the grid, warm from that solution (module docstring).
+    Where the coarse solve fails, the grid's solve is the cold one; where the warm one
+    fails, its fallbacks (the fast solver's second option set, then Ipopt) start from the
+    coarse solution too. The Result's info["coarse_start"] holds the coarse solve's N and
     iterations; its iterations are the grid's solve's."""
     N = len(grid) - 1
     if N < SEQUENCE_MIN_N or solvers.nlp_solver != "fast" or not solvers.fast.available:
