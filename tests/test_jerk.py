@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
+from diamond_ocp.coefficients import PathDynamics
 from diamond_ocp.errors import SolverError
 from diamond_ocp.nlp.fast import FastSolver
+from diamond_ocp.nlp.solvers import Solvers
 from diamond_ocp.plan import Planner, solve
 from diamond_ocp.planners import jerk as J
 
@@ -158,21 +160,40 @@ def sequenced(battery):
                 .solve(p.replace(solver={"tol": None}), "jerk", n)) for k, (p, n) in tasks.items()}
 
 
-def test_grid_sequencing_reaches_the_cold_solves_optimum(sequenced, monkeypatch):
+def test_grid_sequencing_reaches_the_cold_solves_optimum(sequenced):
     """A jerk solve on N ≥ SEQUENCE_MIN_N intervals starts warm from the solve on every
     SEQUENCE_FACTOR-th node of its grid: the same NLP from another start, so the same T as
-    the cold solve on the same grid (measured ≤ 2.6e-10 apart at N ≥ 800 on twenty tasks;
-    at N = 400 up to 9.1e-9, where the cold T was the one 8.7e-9 from Ipopt's), in fewer
-    iterations on the grid (battery N = 800: 12 against 26; heavy payload N = 400: 23
-    against 32; deterministic counts)."""
-    monkeypatch.setattr(J, "SEQUENCE_MIN_N", 10**9)
+    the cold solve on the same grid from the same convex start (measured ≤ 2.6e-10 apart
+    at N ≥ 800 on twenty tasks; at N = 400 up to 9.1e-9, where the cold T was the one
+    8.7e-9 from Ipopt's), in fewer iterations on the grid (deterministic counts)."""
     for name, (problem, n, r) in sequenced.items():
         assert r.info["coarse_start"]["N"] == n // J.SEQUENCE_FACTOR, name
         assert r.info["attempts"] == [("fast", "Solve_Succeeded", r.iterations)], name
-        cold = Planner(nlp_solver="fast", cache=0).solve(problem, "jerk", n)
+        solvers, dyn = Solvers("fast"), PathDynamics(problem)
+        start = J.JerkStart.of(problem, n, dyn, solvers)
+        assert start.convex.N == n // J.SEQUENCE_FACTOR and len(start.grid) == n + 1
+        seq = J.solve_jerk_sequenced(problem, start.grid, start, dyn, solvers)
+        cold = J.solve_jerk_on(problem, start.grid, start, dyn, solvers)
+        assert seq.traversal_time == r.traversal_time, name   # the planner's own path
         assert "coarse_start" not in cold.info
-        assert abs(r.traversal_time / cold.traversal_time - 1) < 2e-8, name
-        assert r.iterations < cold.iterations, (name, r.iterations, cold.iterations)
+        assert abs(seq.traversal_time / cold.traversal_time - 1) < 2e-8, name
+        assert seq.iterations < cold.iterations, (name, seq.iterations, cold.iterations)
+
+
+def test_grid_sequencing_places_the_grid_as_well(sequenced, monkeypatch):
+    """The sequenced solve's convex start on N / SEQUENCE_FACTOR intervals places the
+    N-interval time grid as well as one on N: T within 2e-5 of the unsequenced planner's
+    (convex start on N, cold jerk solve; measured up to 3.9e-6 apart at N = 800 and 1.3e-5
+    at 400 on twenty tasks, where the fixed grids' own errors are 7e-6 and 3e-5 in the
+    median), and within the jerk limit and torques on the resampled trajectory."""
+    monkeypatch.setattr(J, "SEQUENCE_MIN_N", 10**9)
+    for name, (problem, n, r) in sequenced.items():
+        plain = Planner(nlp_solver="fast", cache=0).solve(problem, "jerk", n)
+        assert plain.info["convex_time"] != r.info["convex_time"], name   # another start
+        assert abs(r.traversal_time / plain.traversal_time - 1) < 2e-5, name
+        d, lim = r.sample(), problem.limits
+        assert np.max(np.abs(d["sddd"])) <= lim.jerk_max * (1 + JERK_TOL), name
+        assert np.max(np.abs([d["tau1"], d["tau2"]])) <= lim.tau_max * (1 + LIMIT_TOL), name
 
 
 def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):

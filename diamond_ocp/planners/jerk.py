@@ -11,17 +11,25 @@ To the tolerance (refine.py) every solve after the first starts warm from the la
 solution on another grid, at its own speed (no slowing down): the refined solve then takes
 ~14–29 iterations instead of ~37–49 (nlp/fast.py, WARM_MU_BARRIER).
 
-Grid sequencing: where the fast solver solves, the first jerk solve on a grid of N ≥
-SEQUENCE_MIN_N intervals is preceded by one on every SEQUENCE_FACTOR-th node of that grid,
-and starts warm from it (solve_jerk_sequenced). It is the same NLP from another start (T
-the same as the cold solve's where both reach the tolerance; where the cold one stops at
-the acceptable level it can end farther from Ipopt's: tau_rate_max 300 N m/s at N = 800,
-cold 6.8e-6 off after 243 iterations, sequenced 3.3e-9): the
-cold solve's iterations grow with N (median 26.5 at N = 400, 39 at 3200, on the tasks of
-SEQUENCE_FACTOR's comment), the warm solve's much less (20 and 21, after 22–27 on the
-coarse grid). The cold start's jerk rows are violated in proportion to N, at the convex
-solution's acceleration jumps; a start smoothed to keep them took more iterations, not
-fewer (N = 800: 1.4–1.7 times as many).
+Grid sequencing (solve_jerk_sequenced): where the fast solver solves, the first jerk solve
+on a grid of N ≥ SEQUENCE_MIN_N intervals is preceded by one on every SEQUENCE_FACTOR-th
+node of that grid, and starts warm from it. The grid's NLP is the same as a cold solve's:
+T the same where both reach the tolerance (where a cold solve stops at the acceptable level
+it can end farther from Ipopt's: tau_rate_max 300 N m/s at N = 800, cold 6.8e-6 off after
+243 iterations, sequenced 3.3e-9). The cold solve's iterations grow with N (median 26.5 at
+N = 400, 39 at 3200, on the tasks of SEQUENCE_FACTOR's comment), the warm solve's much less
+(20 and 21, after 22–27 on the coarse grid). The cold start's jerk rows are violated in
+proportion to N, at the convex solution's acceleration jumps; a start smoothed to keep
+them took more iterations, not fewer (N = 800: 1.4–1.7 times as many).
+
+Where the solve is sequenced, the convex start is solved on N // SEQUENCE_FACTOR intervals
+too (JerkStart): it places the N-interval time grid as well as the convex solution on N
+did. On the same tasks, against fixed grids of 6400 intervals, the jerk T's error was
+3.15e-5 / 7.15e-6 / 2.00e-7 (median) at N = 400 / 800 / 3200, against 3.12e-5 / 6.85e-6 /
+1.97e-7 from the convex start on N (the largest 8.7e-5 / 1.5e-5 / 6.8e-7 against 8.2e-5 /
+1.6e-5 / 7.2e-7; the two T up to 1.3e-5 apart at N = 400, 6e-8 at 3200), and a new task
+took 0.78 / 0.77 / 0.78 / 0.81 of the time at N = 400 / 800 / 1600 / 3200 (paired in one
+process: 32, 16, 8 and 4 pairs; the convex start on N was 18–27 % of a task).
 """
 
 from __future__ import annotations
@@ -152,19 +160,24 @@ def solve_jerk(problem, N: int, dyn=None, solvers=None) -> Result:
     return dataclasses.replace(result, solve_time=time.perf_counter() - t0)
 
 
+def sequenced(N: int, solvers) -> bool:
+    """Whether the first jerk solve on N intervals is sequenced: N ≥ SEQUENCE_MIN_N and the
+    fast solver solves (configured, and its C kernel compiled; without it Ipopt solves
+    every NLP, cold, as the reference)."""
+    return N >= SEQUENCE_MIN_N and solvers.nlp_solver == "fast" and solvers.fast.available
+
+
 def solve_jerk_sequenced(problem, grid: np.ndarray, start: JerkStart, dyn, solvers,
                          fallback: bool = True) -> Result:
-    """solve_jerk_on from the start, cold; but where the fast solver solves (configured,
-    and its C kernel compiled) and the grid has N ≥ SEQUENCE_MIN_N intervals, first on
-    every SEQUENCE_FACTOR-th of its nodes (N // SEQUENCE_FACTOR intervals, the first
+    """solve_jerk_on from the start, cold; but where sequenced(N, solvers), first on
+    every SEQUENCE_FACTOR-th of the grid's nodes (N // SEQUENCE_FACTOR intervals, the first
     attempt alone) and then on the grid, warm from that solution (module docstring).
     Where the coarse solve fails, the grid's solve is the cold one; where the warm one
     fails, its fallbacks (the fast solver's second option set, then Ipopt) start from the
     coarse solution too. The Result's info["coarse_start"] holds the coarse solve's N and
     iterations; its iterations are the grid's solve's."""
     N = len(grid) - 1
-    if N < SEQUENCE_MIN_N or solvers.nlp_solver != "fast" or not solvers.fast.available:
-        # (without its C kernel Ipopt solves every NLP: cold, as the reference)
+    if not sequenced(N, solvers):
         return solve_jerk_on(problem, grid, start, dyn, solvers, fallback=fallback)
     nodes = np.round(np.linspace(0, N, N // SEQUENCE_FACTOR + 1)).astype(int)
     try:
@@ -181,7 +194,9 @@ def solve_jerk_sequenced(problem, grid: np.ndarray, start: JerkStart, dyn, solve
 @dataclass(frozen=True)
 class JerkStart:
     """The convex solution that places the jerk grid and starts the jerk NLP: its profile,
-    the time grid of N intervals (s) and a dense map from s to its time."""
+    the time grid of N intervals (s) and a dense map from s to its time. Where the jerk
+    solve is sequenced (sequenced(N, solvers)) the convex solve is on N // SEQUENCE_FACTOR
+    intervals, the coarse jerk solve's number (module docstring)."""
 
     convex: Result
     grid: np.ndarray
@@ -193,8 +208,9 @@ class JerkStart:
         jerk = by_name(active_limits(problem.limits), "jerk")
         if jerk is None:
             raise ConfigError("method 'jerk': needs limits.jerk_max")
+        n_convex = N // SEQUENCE_FACTOR if sequenced(N, solvers) else N
         try:
-            convex = solve_convex(problem, N, dyn, solvers, backoff=False)
+            convex = solve_convex(problem, n_convex, dyn, solvers, backoff=False)
         except InfeasibleError as exc:
             raise InfeasibleError(f"jerk: the convex starting solve failed: {exc}", s=exc.s,
                                   result=exc.result) from None
