@@ -230,8 +230,8 @@ def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):
 def test_grid_sequencing_solves_fine_grids_with_a_joint_jerk_limit(battery):
     """A joint-jerk limit at 0.3 times the peak of the solution without it (the 1 kHz
     difference quotient of θ̈ at N = 800: 50 855 rad/s³) on a fixed grid of 1600 intervals:
-    sequenced, the fast solver's first attempt converges (22 iterations after 42 on the
-    coarse grid, 0.4 s); cold, both of its option sets failed (the line search, 163 and
+    sequenced, the fast solver's first attempt converges (24 iterations after 70 on the
+    coarse grid, 0.3 s); cold, both of its option sets failed (the line search, 163 and
     176 iterations) and Ipopt needed 400 + 1772 iterations, 501 s. max_iter caps a
     regression's Ipopt attempts."""
     problem = battery.replace(limits={"joint_jerk_max": 0.3 * 50855.0},
