@@ -197,7 +197,8 @@ def test_grid_sequencing_places_the_grid_as_well(sequenced, monkeypatch):
 
 
 def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):
-    """Where the coarse solve fails, the grid's solve is the cold one; Ipopt, the
+    """Where the coarse solve fails, the grid's solve is the cold one, and where the
+    convex start fails on the coarse grid it is solved on the grid's N; Ipopt, the
     reference, always solves cold, also where it solves for a fast solver without its C
     kernel."""
     problem, n, r = sequenced["heavy_payload_weak_motor"]
@@ -220,6 +221,19 @@ def test_grid_sequencing_falls_back_to_the_cold_solve(sequenced, monkeypatch):
         seen.append(len(grid) - 1), real(problem, grid, *a, **k))[1])
     ipopt = Planner(nlp_solver="ipopt", cache=0).solve(problem, "jerk", n)
     assert seen == [n] and "coarse_start" not in ipopt.info
+    # a convex start that fails on the coarse grid is solved on the grid's N instead
+    real_convex, tried = J.solve_convex, []
+
+    def convex_fails_coarse(problem, N, *args, **kwargs):
+        tried.append(N)
+        if N < n:
+            raise SolverError("forced coarse convex failure")
+        return real_convex(problem, N, *args, **kwargs)
+
+    monkeypatch.setattr(J, "solve_convex", convex_fails_coarse)
+    r2 = Planner(nlp_solver="fast", cache=0).solve(problem, "jerk", n)
+    assert tried == [n // J.SEQUENCE_FACTOR, n] and r2.info["coarse_start"]["N"] == n // 8
+    monkeypatch.setattr(J, "solve_convex", real_convex)
     # nor where the fast solver has no C kernel (Ipopt then solves every NLP)
     seen.clear()
     monkeypatch.setattr(FastSolver, "available", property(lambda self: False))

@@ -196,7 +196,8 @@ class JerkStart:
     """The convex solution that places the jerk grid and starts the jerk NLP: its profile,
     the time grid of N intervals (s) and a dense map from s to its time. Where the jerk
     solve is sequenced (sequenced(N, solvers)) the convex solve is on N // SEQUENCE_FACTOR
-    intervals, the coarse jerk solve's number (module docstring)."""
+    intervals, the coarse jerk solve's number (module docstring), and on N where it fails
+    there."""
 
     convex: Result
     grid: np.ndarray
@@ -210,7 +211,13 @@ class JerkStart:
             raise ConfigError("method 'jerk': needs limits.jerk_max")
         n_convex = N // SEQUENCE_FACTOR if sequenced(N, solvers) else N
         try:
-            convex = solve_convex(problem, n_convex, dyn, solvers, backoff=False)
+            try:
+                convex = solve_convex(problem, n_convex, dyn, solvers, backoff=False)
+            except (InfeasibleError, SolverError):
+                if n_convex == N:
+                    raise
+                # the coarse grid too coarse for this task: the convex start on N
+                convex = solve_convex(problem, N, dyn, solvers, backoff=False)
         except InfeasibleError as exc:
             raise InfeasibleError(f"jerk: the convex starting solve failed: {exc}", s=exc.s,
                                   result=exc.result) from None
