@@ -177,18 +177,19 @@ def solve_jerk_sequenced(problem, grid: np.ndarray, start: JerkStart, dyn, solve
     coarse solution too. The Result's info["coarse_start"] holds the coarse solve's N and
     iterations; its iterations are the grid's solve's."""
     N = len(grid) - 1
-    if not sequenced(N, solvers):
-        return solve_jerk_on(problem, grid, start, dyn, solvers, fallback=fallback)
-    nodes = np.round(np.linspace(0, N, N // SEQUENCE_FACTOR + 1)).astype(int)
-    try:
-        coarse = solve_jerk_on(problem, grid[nodes], start, dyn, solvers, fallback=False)
-    except (InfeasibleError, SolverError):
-        return solve_jerk_on(problem, grid, start, dyn, solvers, fallback=fallback)
+    coarse = None
+    if sequenced(N, solvers):
+        nodes = np.round(np.linspace(0, N, N // SEQUENCE_FACTOR + 1)).astype(int)
+        try:
+            coarse = solve_jerk_on(problem, grid[nodes], start, dyn, solvers, fallback=False)
+        except (InfeasibleError, SolverError):
+            pass   # the grid's solve cold
     result = solve_jerk_on(problem, grid, start, dyn, solvers, fallback=fallback,
                            warm=coarse)
+    if coarse is None:
+        return result
     return dataclasses.replace(result, info={
-        **result.info, "coarse_start": {"N": len(nodes) - 1,
-                                        "iterations": coarse.iterations}})
+        **result.info, "coarse_start": {"N": coarse.N, "iterations": coarse.iterations}})
 
 
 @dataclass(frozen=True)
@@ -209,15 +210,8 @@ class JerkStart:
         jerk = by_name(active_limits(problem.limits), "jerk")
         if jerk is None:
             raise ConfigError("method 'jerk': needs limits.jerk_max")
-        n_convex = N // SEQUENCE_FACTOR if sequenced(N, solvers) else N
         try:
-            try:
-                convex = solve_convex(problem, n_convex, dyn, solvers, backoff=False)
-            except (InfeasibleError, SolverError):
-                if n_convex == N:
-                    raise
-                # the coarse grid too coarse for this task: the convex start on N
-                convex = solve_convex(problem, N, dyn, solvers, backoff=False)
+            convex = _convex_start(problem, N, dyn, solvers)
         except InfeasibleError as exc:
             raise InfeasibleError(f"jerk: the convex starting solve failed: {exc}", s=exc.s,
                                   result=exc.result) from None
@@ -234,6 +228,18 @@ class JerkStart:
     def times(self, s: np.ndarray) -> np.ndarray:
         """The convex solution's times at the path parameters s (increasing)."""
         return _times(self.dense_s, self.dense_t, s)
+
+
+def _convex_start(problem, N: int, dyn, solvers) -> Result:
+    """The convex solution of the jerk start: on N // SEQUENCE_FACTOR intervals where the
+    jerk solve on N is sequenced, and on N where it is not or that fails (a coarse grid
+    too coarse for the task)."""
+    if sequenced(N, solvers):
+        try:
+            return solve_convex(problem, N // SEQUENCE_FACTOR, dyn, solvers, backoff=False)
+        except (InfeasibleError, SolverError):
+            pass
+    return solve_convex(problem, N, dyn, solvers, backoff=False)
 
 
 def _dense(profile, N: int | None = None):
