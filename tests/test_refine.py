@@ -17,10 +17,12 @@ from diamond_ocp.status import Status
 from .conftest import kinds
 
 TOL = 1e-4          # the default solver.tol, which the battery config keeps
-JERK_TARGET = 2e-4  # the jerk method's target against a fine-grid jerk solve
+JERK_TARGET = TOL   # the jerk method's target against a fine-grid jerk solve (2e-4 before
+                    # refine.CANCEL: no_velocity_limit ended 1.23e-4 off, unrefined)
 # The converged references: the phase plane in 4000 steps (its T moves by < 1e-6 from 2000
-# steps) and the jerk method on a fixed grid of 1600 intervals, itself ~1e-5 from the
-# optimum (its change from 800 intervals): below that the jerk figures are not resolved.
+# steps) and the jerk method on a fixed grid of 1600 intervals, 1e-7–8e-7 from the one on
+# 3200 on five test task kinds (it was ~1e-5 from 800 intervals when this test was
+# written): the estimate's check allows the latter.
 PP_STEPS, JERK_REF_N, JERK_REF_FLOOR = 4000, 1600, 2e-5
 # The estimate against the true error: 0.53–2.0 measured on the convex tasks below (0.8–3.2
 # with the straight lines' intervals by length); held to [0.4, 8] so that it stays an error
@@ -32,7 +34,9 @@ CONVEX_TASKS = ["battery", "heavy_payload_weak_motor", "bigger_robot", "velocity
                 pytest.param("off_centre_big_corner", marks=pytest.mark.slow),
                 pytest.param("arm_through_pi", marks=pytest.mark.slow),
                 pytest.param("no_velocity_limit", marks=pytest.mark.slow)]
-JERK_TASKS = ["battery", "heavy_payload_weak_motor", "velocity_bound",
+# no_velocity_limit: its N = 200 solve and the coarse one of the estimate are close in T
+# (their local differences cancel to 1/17 of their magnitudes) where both are ~1.2e-4 off
+JERK_TASKS = ["battery", "heavy_payload_weak_motor", "velocity_bound", "no_velocity_limit",
               pytest.param("bigger_robot", marks=pytest.mark.slow),
               pytest.param("heavy", marks=pytest.mark.slow)]
 
@@ -170,6 +174,32 @@ def test_subdivision_meets_its_prediction():
     assert np.sum(e / np.maximum(n - (n > 1), 1) ** refine.ORDER) > target
     # the cap holds
     assert np.sum(refine.subdivision(e, 1e-30, 1, 450)) <= 450
+
+
+def test_cancelling_local_estimates_floor_the_estimate():
+    """Local estimates that cancel (time moved between neighbouring intervals) count with
+    at least 1/CANCEL of their magnitudes; estimates of one sign (the convex method's) count
+    as their sum, and the back-off's time is added either way."""
+    class Prof:
+        duration = 0.5
+
+    class Res:
+        traversal_time = 0.5
+        nlp_profile = Prof()
+
+    rng = np.random.default_rng(5)
+    mags = rng.uniform(1e-7, 2e-6, 200)
+    one_sign = mags
+    cancelling = mags * np.where(np.arange(200) % 2, 1.0, -1.0)
+    cancelling[0] -= np.sum(cancelling) - 1e-9   # a net 1e-9 s of 2e-4 s of magnitudes
+    assert refine.estimate(one_sign, Res()) == pytest.approx(
+        refine.SAFETY * np.sum(mags) / 0.5, rel=1e-12)
+    floor = refine.SAFETY * np.sum(np.abs(cancelling)) / refine.CANCEL / 0.5
+    assert refine.estimate(cancelling, Res()) == pytest.approx(floor, rel=1e-12)
+    assert floor > 100 * refine.SAFETY * 1e-9 / 0.5   # far above the signed sum alone
+    Res.traversal_time = 0.5 + 1e-5   # the back-off added 1e-5 s
+    assert refine.estimate(one_sign, Res()) == pytest.approx(
+        (refine.SAFETY * np.sum(mags) + 1e-5) / (0.5 + 1e-5), rel=1e-12)
 
 
 def test_subdivide_keeps_the_nodes():

@@ -5,7 +5,8 @@ The estimate is local Richardson extrapolation. A solve on the grid G and one on
 other node (G/2, nested in G) give, on every interval K of G/2, the difference δ_K of the
 time the two spend on it; with the transcriptions' order p in Δs (ORDER), the error of G
 on K is δ_K / (2^p − 1). Their sum (signed: time that moves between neighbouring
-intervals cancels, as it does in T) is the estimate of T's error. Where it exceeds tol·T,
+intervals cancels, as it does in T; but at least 1/CANCEL of their magnitudes, ``estimate``)
+is the estimate of T's error. Where it exceeds tol·T,
 the intervals are cut into pieces in proportion to |δ_K|^(1/(p+1)) (the fewest intervals
 for the predicted error, ``subdivision``), the problem is solved again, and the cut
 intervals get new estimates from the change of the time spent on them (the others keep
@@ -48,6 +49,8 @@ BUCKETS = 8        # refined grids grow by multiples of N/BUCKETS intervals, so 
 SAFETY = 2.0       # the estimate reported and held to tol: the Richardson sum with order 2
                    # times this (alone it undershot the true error by up to 2.2x on the
                    # test tasks, where the order drops near switches)
+CANCEL = 8.0       # ... and that sum taken as at least 1/CANCEL of the sum of the local
+                   # estimates' magnitudes (the jerk method's cancel, see ``estimate``)
 MARGIN = 0.5       # subdivide until the predicted error is below MARGIN·tol ...
 MAX_SPLIT = 4      # ... cutting an interval into at most this many pieces per round (the
                    # order is only an approximation: a wrong one is corrected next round)
@@ -183,10 +186,25 @@ def _local_from(coarse_profile, fine_profile, coarse_grid, fine_grid) -> np.ndar
 def estimate(local: np.ndarray, result) -> float:
     """The estimated relative error of T: SAFETY times the sum of the signed local
     estimates (the Richardson estimate of the NLP optimum's error, in which the local
-    shifts of time between neighbouring intervals cancel as they do in T), plus the time
-    the back-off added to that optimum (known, not estimated), over T."""
+    shifts of time between neighbouring intervals cancel as they do in T), but at least
+    1/CANCEL of the sum of their magnitudes, plus the time the back-off added to that
+    optimum (known, not estimated), over T.
+
+    The floor is the jerk method's: its local estimates shift time between neighbouring
+    intervals (the switches of the jerk move with the grid) and sum to 1/2–1/70 of their
+    magnitudes. The error of its T does not fall smoothly with N there, and where the
+    coarse and the fine T happened to be close the signed sum alone read up to 5.3x below
+    the true error: at N = 200 and tol 1e-4, 5 of 30 tasks (the ten test task kinds and
+    twenty bench tasks) stopped without refining, one of them 1.23x its tol off (against
+    fixed grids of 6400 intervals). With the floor, over N = 100–800 the first estimate is
+    at most 1.27x below the true error, and over N = 100–400 and tol 3e-5–3e-4 (270
+    solves) one ends above its tol (1.25x at N = 100, tol 3e-5) instead of five (up to
+    2.27x), for up to 14 % more iteration work (27 % at N = 400, tol 1e-4; none at 3e-4). The convex
+    method's local estimates share one sign (a coarser grid is slower everywhere): the
+    floor never binds there (the same grids, bit for bit, on those 270 solves)."""
     T = result.traversal_time
-    return float((SAFETY * abs(np.sum(local)) + abs(T - result.nlp_profile.duration)) / T)
+    rich = max(abs(np.sum(local)), np.sum(np.abs(local)) / CANCEL)
+    return float((SAFETY * rich + abs(T - result.nlp_profile.duration)) / T)
 
 
 def backoff_cost(result, grid: np.ndarray) -> np.ndarray:
