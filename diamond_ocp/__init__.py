@@ -13,6 +13,21 @@ The import loads numpy, PyYAML and CasADi; matplotlib and MuJoCo are imported in
 the functions that need them.
 """
 
+import sys as _sys
+
+if _sys.argv[:1] == ["-m"]:
+    # imported by `python -m diamond_ocp` (argv[0] is "-m" while the module is located):
+    # Ctrl-C during the imports, before the command line's own handling, ends the process
+    # as an interrupted command does (the message; status 130 from Python's SIGINT exit)
+    # instead of with a traceback of the import machinery
+    def _interrupted(kind, value, tb, _default=_sys.excepthook):
+        if issubclass(kind, KeyboardInterrupt):
+            _sys.stderr.write("interrupted\n")
+        else:
+            _default(kind, value, tb)
+
+    _sys.excepthook = _interrupted
+
 from .config import Problem, load_config, problem_from_dict
 from .errors import ConfigError, DiamondError, InfeasibleError, PathError, SolverError
 from .result import COLUMNS, Result
