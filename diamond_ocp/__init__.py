@@ -15,11 +15,21 @@ the functions that need them.
 
 import sys as _sys
 
-if _sys.argv[:1] == ["-m"]:
-    # imported by `python -m diamond_ocp` (argv[0] is "-m" while the module is located):
-    # Ctrl-C during the imports, before the command line's own handling, ends the process
-    # as an interrupted command does (the message; status 130 from Python's SIGINT exit)
-    # instead of with a traceback of the import machinery
+
+def _run_as_the_command() -> bool:
+    """Whether this import is `python -m diamond_ocp ...`'s own (argv[0] is "-m" while the
+    module is located; orig_argv names the module), not a program's that imports us."""
+    argv = list(getattr(_sys, "orig_argv", ()))
+    if _sys.argv[:1] != ["-m"] or "-m" not in argv:
+        return False
+    name = argv[argv.index("-m") + 1: argv.index("-m") + 2]
+    return bool(name) and name[0].split(".")[0] == __name__
+
+
+if _run_as_the_command():
+    # Ctrl-C during the imports (the first ~0.2 s), before the command line's own handling,
+    # ends the process as an interrupted command does (the one line; Python's exit by
+    # SIGINT, which a shell reports as 130) instead of with a traceback of the imports
     def _interrupted(kind, value, tb, _default=_sys.excepthook):
         if issubclass(kind, KeyboardInterrupt):
             _sys.stderr.write("interrupted\n")

@@ -163,19 +163,26 @@ def test_ctrl_c_during_solve_and_bench_exits_130_with_one_line(tmp_path, capsys,
 @pytest.mark.skipif(os.name != "posix", reason="the SIGINT exit status is POSIX's")
 def test_ctrl_c_during_the_imports_of_the_command_is_one_line(tmp_path):
     """Ctrl-C before the command line's own handling (while `python -m diamond_ocp` imports
-    the package and CasADi: the first ~0.2 s) ends with the one line, no traceback, and
-    SIGINT's exit status; imported by a program (not -m), the package leaves its
-    KeyboardInterrupt alone. The interrupt is raised right after the import, where sys.argv
-    is what `-m` makes it during the import (a signal sent at a moment would race)."""
-    code = ("import sys; sys.argv[:1] = [{!r}]; import diamond_ocp; "
-            "sys.argv[:1] = ['x']; raise KeyboardInterrupt")
-    as_m = subprocess.run([sys.executable, "-c", code.format("-m")], cwd=tmp_path,
-                          capture_output=True, text=True)
-    assert as_m.stderr == "interrupted\n" and as_m.returncode == -2, (as_m.stderr,
-                                                                       as_m.returncode)
-    as_lib = subprocess.run([sys.executable, "-c", code.format("-c")], cwd=tmp_path,
-                            capture_output=True, text=True)
-    assert "Traceback" in as_lib.stderr and "KeyboardInterrupt" in as_lib.stderr
+    the package and its dependencies: the first ~0.2 s) ends with the one line, no
+    traceback, and SIGINT's exit status; imported by a program, the package leaves its
+    KeyboardInterrupt alone. The interrupt comes from a stand-in for PyYAML, first on the
+    path, that raises it when the package imports it (a signal sent at a moment would
+    race the imports)."""
+    (tmp_path / "yaml.py").write_text("raise KeyboardInterrupt\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(tmp_path), str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    command = subprocess.run([sys.executable, "-m", "diamond_ocp", "solve", str(BATTERY)],
+                             cwd=tmp_path, env=env, capture_output=True, text=True, check=False)
+    assert command.stderr == "interrupted\n" and command.returncode == -2, (
+        command.stderr, command.returncode)
+    program = subprocess.run([sys.executable, "-c", "import diamond_ocp"], cwd=tmp_path,
+                             env=env, capture_output=True, text=True, check=False)
+    assert "Traceback" in program.stderr and "KeyboardInterrupt" in program.stderr
+    # another module run with -m that imports the package: its Ctrl-C is its own
+    (tmp_path / "other_tool.py").write_text("import diamond_ocp\n")
+    other = subprocess.run([sys.executable, "-m", "other_tool"], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, check=False)
+    assert "Traceback" in other.stderr and "KeyboardInterrupt" in other.stderr
 
 
 def test_phase_plane_without_jerk_limit_writes_null_peak_jerk(tmp_path, capsys, quick):
