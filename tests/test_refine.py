@@ -20,9 +20,9 @@ TOL = 1e-4          # the default solver.tol, which the battery config keeps
 JERK_TARGET = TOL   # the jerk method's target against a fine-grid jerk solve (2e-4 before
                     # refine.CANCEL: no_velocity_limit ended 1.23e-4 off, unrefined)
 # The converged references: the phase plane in 4000 steps (its T moves by < 1e-6 from 2000
-# steps) and the jerk method on a fixed grid of 1600 intervals, 1e-7–8e-7 from the one on
-# 3200 on five test task kinds (it was ~1e-5 from 800 intervals when this test was
-# written): the estimate's check allows the latter.
+# steps) and the jerk method on a fixed grid of 1600 intervals, 1e-7–3.4e-6 from the one
+# on 3200 on the nine test task kinds of README.md's table (it was ~1e-5 from 800 intervals
+# when this test was written): the estimate's check allows the latter.
 PP_STEPS, JERK_REF_N, JERK_REF_FLOOR = 4000, 1600, 2e-5
 # The estimate against the true error: 0.53–2.0 measured on the convex tasks below (0.8–3.2
 # with the straight lines' intervals by length); held to [0.4, 8] so that it stays an error
