@@ -7,6 +7,7 @@ every interval, at every node and at the switching points (limits.check_profile)
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -298,6 +299,23 @@ def finish(method: str, N: int, status: Status, profile, dyn, t0: float, *, mess
                     _nlp_profile=nlp_profile)
     raise_on_failure(result)
     return result
+
+
+def raise_on_broken_limits(result: Result, where: str, advice: str) -> None:
+    """SolverError (status limits_exceeded, the failed Result attached) where a verified
+    peak (Result.enforced_check) breaks an enforced limit by more than LIMIT_TOL; where:
+    where the excess comes from ("between the grid nodes"), advice: what to change."""
+    chk = result.enforced_check
+    excess = {str(lim): float(np.max(chk.ratio(lim))) - 1 for lim in result.limits
+              if lim.name in result.enforced and lim.bound and chk.values[lim.name].size}
+    if not excess:
+        return
+    name, value = max(excess.items(), key=lambda kv: kv[1])
+    if value <= LIMIT_TOL:
+        return
+    failed = dataclasses.replace(result, status=Status.LIMITS_EXCEEDED)
+    raise SolverError(f"{result.method}: the trajectory breaks {name} by {100 * value:.2f} % "
+                      f"{where} (more than {100 * LIMIT_TOL:g} %): {advice}", result=failed)
 
 
 def raise_on_failure(result: Result) -> None:

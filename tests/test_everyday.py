@@ -187,11 +187,25 @@ def test_ctrl_c_during_the_imports_of_the_command_is_one_line(tmp_path):
 
 def test_phase_plane_without_jerk_limit_writes_null_peak_jerk(tmp_path, capsys, quick):
     out = tmp_path / "out"
-    assert main(["solve", str(quick), "--method", "phase_plane", "--no-plots",
+    # (N = 200: the quick config's N = 50 gives the phase plane 100·N = 5000 steps, where its
+    # constant s̈ per step breaks the torque limit by 1.3 %, a limits_exceeded failure)
+    assert main(["solve", str(quick), "--method", "phase_plane", "--N", "200", "--no-plots",
                  "--out", str(out)]) == 0
     text = (out / "summary.json").read_text()
     assert '"peak_jerk": null' in text and '"peak_jerk_ratio": null' in text
     assert json.loads(text)["peak_jerk"] is None
+
+
+def test_a_phase_plane_that_breaks_a_limit_is_not_optimal(tmp_path, capsys, quick):
+    """The phase plane's trajectory is verified as the NLP methods' are: at N = 50 (5000
+    steps of constant s̈) it breaks the torque limit by ~1.3 %, a limits_exceeded failure
+    (exit 1) that says to raise N, and nothing is written."""
+    out = tmp_path / "out"
+    assert main(["solve", str(quick), "--method", "phase_plane", "--no-plots",
+                 "--out", str(out)]) == 1
+    err = one_line(capsys.readouterr().err)
+    assert "tau_max" in err and "raise solver.N" in err and "%" in err, err
+    assert not out.exists() or list(out.iterdir()) == []
 
 
 def test_invalid_sweep_rows_name_method_and_N(tmp_path, capsys, quick, sweep_file):

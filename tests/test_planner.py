@@ -27,7 +27,9 @@ def cases(battery):
 
 @pytest.fixture(scope="module")
 def solved(cases):
-    return {name: (solve(p, "convex", 200), solve(p, "phase_plane", 200))
+    # the phase plane on 400 intervals (40 000 steps): at 200 its constant s̈ per step
+    # breaks the torque limit by 0.53 % on unequal_heights, a limits_exceeded failure
+    return {name: (solve(p, "convex", 200), solve(p, "phase_plane", 400))
             for name, p in cases.items()}
 
 

@@ -38,10 +38,17 @@ from ..errors import InfeasibleError
 from ..limits import active_limits
 from ..mpvc import A2_ZERO, AccelerationRows, b_cap, check_static
 from ..profile import ConstantAccelerationProfile
-from ..result import Result, finish
+from ..result import Result, finish, raise_on_broken_limits
 from ..status import Status
 
 STEPS_PER_INTERVAL = 100  # integration steps per grid interval N of the config
+# s̈ is constant on each step (its trapezoidal mean), so where a limit binds and s̈ varies
+# along the path the limit is exceeded at the steps' ends by O(1/N): measured on the ten
+# test task kinds, the torque 0.81–2.08 % over at N = 50, 0.41–1.06 % at 100, 0.20–0.53 % at
+# 200 (unequal pick and place heights: 0.53 %). A result more than result.LIMIT_TOL over an
+# enforced limit is a SolverError (limits_exceeded), as the NLP methods' are.
+STEP_ADVICE = (f"its s̈ is constant on each of its {STEPS_PER_INTERVAL}·N steps and the "
+               "excess falls as 1/N: raise solver.N")
 
 
 @dataclass(frozen=True)
@@ -166,8 +173,10 @@ def solve_phase_plane(problem, N: int, dyn: PathDynamics | None = None) -> Resul
             "no motion along the path keeps the limits there", s=float(curves.s[k]))
     profile = ConstantAccelerationProfile.from_nodes(curves.s, b)
     switch_t = np.interp(curves.switches, profile.s, profile.t)
-    return finish("phase_plane", N, Status.OPTIMAL, profile, dyn, t0,
-                  message=f"Heun integration, {len(b) - 1} steps", iterations=0,
-                  enforced=[lim.name for lim in limits], steps=len(b) - 1,
-                  switches=curves.switches.tolist(), switch_times=switch_t.tolist(),
-                  curves=curves)
+    result = finish("phase_plane", N, Status.OPTIMAL, profile, dyn, t0,
+                    message=f"Heun integration, {len(b) - 1} steps", iterations=0,
+                    enforced=[lim.name for lim in limits], steps=len(b) - 1,
+                    switches=curves.switches.tolist(), switch_times=switch_t.tolist(),
+                    curves=curves)
+    raise_on_broken_limits(result, "within its integration steps", STEP_ADVICE)
+    return result

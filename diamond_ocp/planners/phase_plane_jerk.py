@@ -35,7 +35,7 @@ from ..errors import InfeasibleError
 from ..limits import active_limits, by_name, measure
 from ..mpvc import check_static
 from ..profile import ConstantJerkProfile
-from ..result import Result, finish
+from ..result import Result, finish, raise_on_broken_limits
 from ..status import Status
 from .phase_plane import STEPS_PER_INTERVAL, phase_plane_curves, plane_limits
 
@@ -196,8 +196,10 @@ def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> 
     v[-1] = a[-1] = 0.0
     prof = ConstantJerkProfile(s=np.concatenate([parts[0].s] + [q.s[1:] for q in parts[1:]]),
                                v=v, a=a, h=np.concatenate([q.h for q in parts]))
-    return finish("phase_plane", N, Status.OPTIMAL, prof, dyn, t0,
-                  message=f"jerk-limited S-curves between {len(s_sw)} switching points",
-                  iterations=0, enforced=[lim.name for lim in limits] + ["jerk"],
-                  switches=s_sw.tolist(), switch_speeds=v_sw.tolist(), curves=curves,
-                  jerk_limited=True)
+    result = finish("phase_plane", N, Status.OPTIMAL, prof, dyn, t0,
+                    message=f"jerk-limited S-curves between {len(s_sw)} switching points",
+                    iterations=0, enforced=[lim.name for lim in limits] + ["jerk"],
+                    switches=s_sw.tolist(), switch_speeds=v_sw.tolist(), curves=curves,
+                    jerk_limited=True)
+    raise_on_broken_limits(result, "on its S-curves", "raise solver.N")
+    return result

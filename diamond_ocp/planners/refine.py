@@ -38,8 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InfeasibleError, SolverError
-from ..result import LIMIT_TOL
-from ..status import Status
+from ..result import LIMIT_TOL, raise_on_broken_limits
 
 ORDER = 2.0        # the transcriptions' order in Δs (measured 1.2–2.6 between doublings
                    # of the convex grid, erratic where a switch crosses a node)
@@ -105,13 +104,8 @@ def verified(result, solve_on=None, grid=None):
             break
         grid = bisect(grid, bad)
         result = solve_on(grid, "refine")
-    excess = {str(lim): float(np.max(chk.ratio(lim))) - 1 for lim in result.limits
-              if lim.name in result.enforced}
-    name, value = max(excess.items(), key=lambda kv: kv[1])
-    failed = dataclasses.replace(result, status=Status.LIMITS_EXCEEDED)
-    raise SolverError(f"{result.method}: the trajectory breaks {name} by {100 * value:.2f} % "
-                      f"between the grid nodes (more than {100 * LIMIT_TOL:g} %): raise "
-                      "solver.N or set solver.tol", result=failed)
+    raise_on_broken_limits(result, "between the grid nodes", "raise solver.N or set solver.tol")
+    return result
 
 
 def finish(result, ref: Refinement, tol: float, n_initial: int, t0: float):
