@@ -262,12 +262,13 @@ def _summary_lines(result) -> list[str]:
             f" ({s['nlp_solver']})" if s.get("nlp_solver") else ""),
         f"status            {s['status']}",
     ]
-    for lim in result.limits:  # every peak that has a limit
+    names = [f"peak {_SYMBOL.get(lim.name, lim.name)}/{lim.key}" for lim in result.limits]
+    width = max([22] + [len(n) + 2 for n in names])   # a column for the longest name too
+    for lim, name in zip(result.limits, names):  # every peak that has a limit
         ratio = s[f"peak_{lim.summary}_ratio"]
         text = "n/a" if ratio is None else f"{ratio:.4f}"
         note = "" if lim.name in result.enforced else f" (not enforced by {s['method']})"
-        name = f"peak {_SYMBOL.get(lim.name, lim.name)}/{lim.key}"
-        lines.append(f"{name:<22}{text}{note}")
+        lines.append(f"{name:<{width}}{text}{note}")
     frac = s.get("active_constraints", {}).get("fraction_of_time", {})
     used = [f"{k} {100 * v:.1f} %" for k, v in frac.items() if v > 0]
     lines.append(f"active limits     {', '.join(used) if used else 'none'} (share of time)")

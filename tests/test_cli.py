@@ -290,3 +290,22 @@ def test_a_cancelled_drawer_leaves_no_process_and_no_file(tmp_path, monkeypatch)
     assert started and not (out.exists() and any(out.iterdir()))
     with pytest.raises(ChildProcessError):
         os.waitpid(started[0], os.WNOHANG)
+
+
+def test_every_peak_line_has_its_number_apart(tmp_path, capsys):
+    """The peak lines of `solve` keep a column for the longest limit name: with the joint
+    jerk and torque-rate limits ("peak |dtau/dt|/tau_rate_max") the number once followed
+    the name without a space."""
+
+    def third_order(d):
+        d["limits"].update(jerk_max=None, joint_jerk_max=1e5, tau_rate_max=1e4)
+        d["solver"].update(method="convex", N=50, tol=None)
+
+    assert main(["solve", str(write_config(tmp_path, third_order)), "--no-plots",
+                 "--out", str(tmp_path / "out")]) == 0
+    peaks = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("peak ")]
+    assert any("tau_rate_max" in ln for ln in peaks) and any("joint_jerk_max" in ln
+                                                             for ln in peaks)
+    for line in peaks:   # "peak |tau|/tau_max    1.0001", a note after it or not
+        parts = line.split()
+        assert parts[0] == "peak" and float(parts[2]) > 0, line
