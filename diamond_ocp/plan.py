@@ -75,9 +75,11 @@ class Planner:
               N: int | None = None) -> Result:
         """Plan ``problem`` (see solve()), or answer from the cache where this task (the
         problem, method and N) was planned before (module docstring)."""
-        key = "--method" if method else "solver.method"
+        # a bad argument is named as the caller gave it: the argument (the command line
+        # checks its --method and --N itself), or the config key it defaults to
+        key = "method" if method else "solver.method"
         method = check_method(method or problem.solver.method, key)
-        N = check_N(N if N is not None else problem.solver.N, "--N" if N is not None else
+        N = check_N(N if N is not None else problem.solver.N, "N" if N is not None else
                     "solver.N")
         if not self.cache:
             return self._plan(problem, method, N, key)

@@ -193,3 +193,18 @@ def test_planners_in_threads_plan_what_they_plan_alone(battery, shared):
         t.join()
     assert not errors, errors
     assert got[0] == alone[0::2] and got[1] == alone[1::2]
+
+
+def test_bad_arguments_are_named_as_the_caller_gave_them(battery):
+    """From Python, a bad N or method is the argument's ("N = 5"), not a command-line
+    option the caller never typed ("--N"); a config value the argument would override is the
+    config key's."""
+    with pytest.raises(ConfigError, match=r"^N = 5: must be at least 10"):
+        solve(battery, N=5)
+    with pytest.raises(ConfigError, match=r"^method = 'foo': "):
+        solve(battery, method="foo")
+    with pytest.raises(ConfigError, match=r"^N = 5: "):
+        Planner(battery).plan(N=5)
+    no_jerk = battery.replace(limits={"jerk_max": None}, solver={"method": "convex"})
+    with pytest.raises(ConfigError, match=r"^method = 'jerk': needs limits.jerk_max"):
+        solve(no_jerk, method="jerk")
