@@ -233,6 +233,28 @@ def test_cli_from_a_trajectory_csv(plans, tmp_path, capsys):
     assert "mismatch" not in data
 
 
+def test_cli_from_a_plan_for_another_payload_or_cut_short(plans, tmp_path, capsys):
+    """A plan whose geometry fits the config's robot but whose torques do not (made for a
+    0.5 kg payload, the config's is 0.05 kg: MuJoCo's inverse dynamics of its motion 0.27
+    tau_max off its tau columns), and a plan cut short (not at rest at its last row), are
+    refused with exit 2 and leave no outputs."""
+    _, columns = plans("heavy_payload_weak_motor")
+    write_trajectory(tmp_path / "trajectory.csv", columns)
+    out = tmp_path / "sim"
+    base = ["--no-animation", "--payload-error", "0", "--torque-error", "0"]
+    assert _run([str(BATTERY), "--from", str(tmp_path), "--out", str(out), *base]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "torques are not the config's robot's" in line and "payload" in line, line
+    assert not (out / "simulation.json").exists()
+    _, columns = plans()
+    cut = {k: np.asarray(v)[:50] for k, v in columns.items()}
+    write_trajectory(tmp_path / "trajectory.csv", cut)
+    assert _run([str(BATTERY), "--from", str(tmp_path), "--out", str(out), *base]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "not at rest at its last row" in line, line
+    assert not (out / "simulation.json").exists()
+
+
 def test_cli_from_a_directory_without_trajectory(tmp_path, capsys):
     out = tmp_path / "sim"
     assert _run([str(BATTERY), "--from", str(tmp_path), "--out", str(out)]) == 2

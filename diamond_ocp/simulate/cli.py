@@ -57,6 +57,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+REST_TOL = 1e-9       # m/s: |ṡ| at the first and last rows of a plan (rest to rest: 0)
+# the largest |τ_MuJoCo − τ_plan| / tau_max of a plan --from may have: MuJoCo's inverse
+# dynamics of the plan's motion against its tau columns. A plan for the config's robot is
+# ~4e-12 off (the battery task); one for a 10 % heavier payload 3.7e-3, for 0.5 kg instead
+# of 0.05 kg 0.27, which the kinematic check (replay.check_fits: the geometry) cannot see
+TORQUE_FIT_TOL = 1e-4
+
+
 def _read_plan(from_dir: str):
     from ..io import read_trajectory
 
@@ -65,11 +73,29 @@ def _read_plan(from_dir: str):
         raise ConfigError(f"--from {from_dir}: no trajectory.csv there (write one with "
                           f"`python -m diamond_ocp solve CONFIG --out {from_dir}`)")
     try:
-        return read_trajectory(path)
+        rows = read_trajectory(path)
     except (ValueError, OSError, UnicodeDecodeError) as exc:
         text = " ".join(str(exc).split())
         raise ConfigError(f"--from {from_dir}: trajectory.csv cannot be read: "
                           f"{text[:200]}") from None
+    for end, k in (("first", 0), ("last", -1)):
+        if not abs(rows["sd"][k]) <= REST_TOL:
+            raise ConfigError(
+                f"--from {from_dir}: trajectory.csv is not at rest at its {end} row (ṡ = "
+                f"{rows['sd'][k]:.4g} m/s at t = {rows['t'][k]:.4g} s): a plan runs from rest "
+                "to rest (a file cut short?)")
+    return rows
+
+
+def _check_torques(from_dir: str, sim) -> None:
+    """ConfigError where the plan's torques are not the config robot's (TORQUE_FIT_TOL)."""
+    err = sim.inverse_dynamics_error
+    if not err <= TORQUE_FIT_TOL:
+        raise ConfigError(
+            f"--from {from_dir}: the plan's torques are not the config's robot's: MuJoCo's "
+            f"inverse dynamics of its motion differ from its tau columns by {err:.2e} of "
+            f"tau_max (at most {TORQUE_FIT_TOL:g}; planned for another payload or "
+            "inertia?)")
 
 
 def _lines(sim) -> list[str]:
@@ -143,6 +169,8 @@ def _simulate(args) -> int:
         sim = mismatch_study(problem, columns, payload_error=args.payload_error,
                              torque_error=args.torque_error, rate=args.rate, hold=args.hold,
                              kp=kp, kd=kd, label=label)
+        if args.from_dir:
+            _check_torques(args.from_dir, sim)
         import matplotlib
 
         matplotlib.use("Agg")  # files only, no display
