@@ -192,3 +192,25 @@ def test_every_other_row_is_the_rows_of_every_other_point(battery):
         assert got.u.shape[1] == 1   # the norm row is there
         for name in ("alpha", "beta", "gamma", "bound", "u", "w", "v", "norm_bound"):
             np.testing.assert_array_equal(getattr(got, name), getattr(want, name), name)
+
+
+def test_jerk_limited_phase_plane_bounds_its_checks_and_its_collapse(battery):
+    """The feasibility check of an S-curve samples CHECK_RATE on each piece but at most
+    MAX_PIECE_SAMPLES (a slow candidate's cruise of seconds once took tens of millions of
+    samples: tau_max 4 N m, 9.7 s), and a plan many times slower than a lower bound of the
+    optimum is a SolverError, not an "optimal" 815 s plan (tau_max 3 N m, 2.8 needed
+    against gravity: the jerk-free optimum is 0.96 s)."""
+    from diamond_ocp import SolverError
+    from diamond_ocp.planners import phase_plane_jerk as pj
+
+    t = pj._check_times([0.01, 30.0, 0.01], 30.02)
+    assert t[0] == 0.0 and t[-1] == 30.02 and np.all(np.diff(t) > 0)
+    assert len(t) <= 2 * 40 + pj.MAX_PIECE_SAMPLES + 1   # 4 kHz on the ramps, capped cruise
+    assert np.any(np.isclose(t, 0.01)) and np.any(np.isclose(t, 30.01))   # pieces' ends
+    with pytest.raises(SolverError, match="jerk-limited S-curves found only a plan") as info:
+        solve(battery.replace(limits={"tau_max": 3.0}), "phase_plane")
+    assert info.value.result.traversal_time > pj.COLLAPSE * 0.96
+    r = solve(battery.replace(limits={"tau_max": 4.0}), "phase_plane")
+    jerk_free = solve(battery.replace(limits={"tau_max": 4.0, "jerk_max": None},
+                                      solver={"method": "convex"}), "phase_plane", 400)
+    assert r.status.ok and 1 < r.traversal_time / jerk_free.traversal_time < 2

@@ -26,20 +26,34 @@ optimum would follow the torque limit, and s̈ = 0 is imposed at the switching p
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import time
 
 import numpy as np
 
 from ..coefficients import PathDynamics
-from ..errors import InfeasibleError
+from ..errors import InfeasibleError, SolverError
 from ..limits import active_limits, by_name, measure
 from ..mpvc import check_static
-from ..profile import ConstantJerkProfile
+from ..profile import ConstantAccelerationProfile, ConstantJerkProfile
 from ..result import Result, finish, raise_on_broken_limits
 from ..status import Status
 from .phase_plane import STEPS_PER_INTERVAL, phase_plane_curves, plane_limits
 
-CHECK_RATE = 4000.0   # Hz: sampling of the feasibility check of each segment
+CHECK_RATE = 4000.0   # Hz: sampling of the feasibility check of each segment ...
+# ... but at most this many samples per piece of constant jerk: the peak-speed bisection
+# tries slow candidates whose cruise lasts seconds where the torque has little to spare
+# over gravity (tau_max 4 N m on the battery task, 2.8 needed: 43 million samples, 9.7 s;
+# at 3 N m it grew past 1.8 GB). A piece that long moves slowly; the verification
+# (result.raise_on_broken_limits) checks the plan that is kept.
+MAX_PIECE_SAMPLES = 2000
+# A plan slower than this many times a lower bound of the optimum (the jerk-free optimum, or
+# a rest-to-rest motion under the jerk limit alone: (32 L/J)^(1/3)) is no baseline: a
+# SolverError. On the ten test task kinds the plans take 1.20–1.50 times the jerk-free
+# optimum (1.57 and 1.69 at tau_max 4 and 3.5 N m on the battery task); at 3 N m (2.8
+# needed against gravity) the S-curves crept to 815 s where the jerk-free optimum is 0.96 s.
+COLLAPSE = 10.0
 SPEED_BACKOFF = 0.97  # factor on a switching-point speed when no segment plan is feasible
 A_MAX_SEARCH = 400.0  # m/s²: upper end of the acceleration bisection
 
@@ -86,9 +100,19 @@ def segment_pieces(D, v0, v1, v_cap, A_acc, A_dec, J):
 def _feasible(dyn, limits, s0, v0, pieces, s1) -> bool:
     """Whether the pieces keep every limit on a CHECK_RATE sampling."""
     prof = ConstantJerkProfile.from_pieces(s0, v0, pieces, s1)
-    t = np.linspace(0.0, prof.duration, max(int(prof.duration * CHECK_RATE), 8) + 1)
+    t = _check_times([h for h, _ in pieces], prof.duration)
     ss, sd, sdd, _ = prof.sample(t)
     return measure(limits, dyn.at(ss), sd, sdd).worst_ratio() <= 1.0
+
+
+def _check_times(durations, total: float) -> np.ndarray:
+    """The times of a segment's feasibility check: CHECK_RATE on each piece of constant
+    jerk (at least 8 samples, at most MAX_PIECE_SAMPLES), the pieces' ends included."""
+    edges = np.concatenate([[0.0], np.cumsum(durations)])
+    edges[-1] = total
+    parts = [np.linspace(a, b, int(min(max((b - a) * CHECK_RATE, 8), MAX_PIECE_SAMPLES)) + 1)[:-1]
+             for a, b in itertools.pairwise(edges)]
+    return np.concatenate(parts + [edges[-1:]])
 
 
 def _plan_segment(dyn, limits, s0, s1, v0, v1, v_cap, J):
@@ -202,4 +226,15 @@ def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> 
                     switches=s_sw.tolist(), switch_speeds=v_sw.tolist(), curves=curves,
                     jerk_limited=True)
     raise_on_broken_limits(result, "on its S-curves", "raise solver.N")
+    bound = max(ConstantAccelerationProfile.from_nodes(s_f, b).duration,
+                (32.0 * dyn.length / J) ** (1.0 / 3.0))
+    if result.traversal_time > COLLAPSE * bound:
+        failed = dataclasses.replace(result, status=Status.FAILED)
+        raise SolverError(
+            f"phase_plane: the jerk-limited S-curves found only a plan of "
+            f"{result.traversal_time:.4g} s, {result.traversal_time / bound:.0f} times a lower "
+            f"bound of the optimum ({bound:.4g} s: the jerk-free optimum, or the jerk alone "
+            "over the path): where the limits leave little to spare its S-curves between "
+            "switching points cannot follow the envelope; the jerk method plans this task",
+            result=failed)
     return result
