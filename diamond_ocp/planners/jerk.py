@@ -213,8 +213,9 @@ class JerkStart:
         try:
             convex = _convex_start(problem, N, dyn, solvers)
         except InfeasibleError as exc:
-            raise InfeasibleError(f"jerk: the convex starting solve failed: {exc}", s=exc.s,
-                                  result=exc.result) from None
+            # the static check before any solve (no result) is the task's, not the start's
+            what = "" if exc.result is None else "the convex starting solve failed: "
+            raise InfeasibleError(f"jerk: {what}{exc}", s=exc.s, result=exc.result) from None
         except SolverError as exc:
             raise SolverError(f"jerk: the convex starting solve failed: {exc}",
                               result=exc.result) from None
