@@ -307,7 +307,8 @@ def problem_from_dict(data: Any, source: str | None = None) -> Problem:
     given = sv.get("method") is not None
     method = check_method(sv["method"] if given else default_method, "solver.method")
     if method == "jerk" and limits.jerk_max is None:
-        raise ConfigError("solver.method = 'jerk': needs limits.jerk_max")
+        raise ConfigError("solver.method = 'jerk': needs limits.jerk_max (without a jerk "
+                          "limit: method convex or phase_plane, or null for the default)")
     nlp_solver = sv.get("nlp_solver", "fast")
     if nlp_solver not in NLP_SOLVERS:
         raise ConfigError(f"solver.nlp_solver = {nlp_solver!r}: unknown NLP solver (allowed: "
