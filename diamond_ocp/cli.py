@@ -407,8 +407,10 @@ def cmd_compare(args) -> int:
     except BaseException:
         discard_outputs(out, COMPARE_FILES, data=False)
         raise
-    for method, exc in errors:
-        print(f"warning: {method}: {exc}", file=sys.stderr)
+    for method, exc in errors:   # (the planners' messages start with their method)
+        text = str(exc)
+        print(f"warning: {text if text.startswith(method + ':') else f'{method}: {text}'}",
+              file=sys.stderr)
     table = comparison_markdown(rows, results[0].limits)
     report = {"config": problem.to_dict(), "N": args.N or problem.solver.N, "methods": rows,
               "provenance": provenance(None, config)}  # each row names its NLP solver

@@ -536,9 +536,15 @@ def test_compare_every_method_one_figure_one_table(tmp_path, capsys):
     assert table in text and "| jerk |" in table and "phase_plane (jerk-limited)" in table
     assert "T [s]" in table and "solve time [s]" in table and "NLP solver" in table
     quick = write_config(tmp_path, fast, name="nojerk.yaml")
+    capsys.readouterr()
     assert main(["compare", str(quick), "--out", str(out)]) == 0
     rep = json.loads((out / "compare.json").read_text())
     assert [r["method"] for r in rep["methods"]] == ["convex", "phase_plane"]
+    # at N = 50 the phase plane's 5000 steps of constant s̈ break the torque limit by 1.3 %:
+    # its row says so, and its warning names the method once
+    assert [r["status"] for r in rep["methods"]] == ["optimal", "limits_exceeded"]
+    warning = one_line(capsys.readouterr().err)
+    assert warning.startswith("warning: phase_plane: the trajectory breaks"), warning
 
 
 def test_long_solves_report_progress_on_stderr_only(tmp_path, capsys, monkeypatch, quick):
