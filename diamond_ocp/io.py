@@ -15,6 +15,7 @@ import io
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +113,14 @@ def read_trajectory(path: str | Path) -> dict[str, np.ndarray]:
     if tuple(header) != COLUMNS:
         raise ValueError(f"{path}: header {header} is not the trajectory.csv header "
                          f"{list(COLUMNS)}")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    with warnings.catch_warnings():   # no rows: numpy's warning, then the error below
+        warnings.simplefilter("ignore", UserWarning)
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if data.shape[1] != len(COLUMNS):   # (a header alone loads as an empty (0, 1) array)
+        if not data.size:
+            raise ValueError(f"{path}: no rows after the header")
+        raise ValueError(f"{path}: rows of {data.shape[1]} values, the header has "
+                         f"{len(COLUMNS)}")
     return {c: data[:, i] for i, c in enumerate(COLUMNS)}
 
 

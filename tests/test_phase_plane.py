@@ -214,3 +214,15 @@ def test_jerk_limited_phase_plane_bounds_its_checks_and_its_collapse(battery):
     jerk_free = solve(battery.replace(limits={"tau_max": 4.0, "jerk_max": None},
                                       solver={"method": "convex"}), "phase_plane", 400)
     assert r.status.ok and 1 < r.traversal_time / jerk_free.traversal_time < 2
+
+
+def test_a_convergence_study_keeps_grids_that_break_a_limit(battery):
+    """studies.analysis.convergence of the phase plane from N = 25: the coarse grids break
+    the torque limit by more than 0.5 % (limits_exceeded) and are kept with their T, marked
+    in limits_kept; the fine one keeps the limits."""
+    from diamond_ocp.studies.analysis import convergence
+
+    no_jerk = battery.replace(limits={"jerk_max": None}, solver={"method": "convex"})
+    c = convergence(no_jerk, "phase_plane", Ns=(25, 50, 400))
+    assert list(c["limits_kept"]) == [False, False, True]
+    assert np.all(np.isfinite(c["T"])) and abs(c["error"][-1]) < 1e-5

@@ -255,6 +255,27 @@ def test_cli_from_a_plan_for_another_payload_or_cut_short(plans, tmp_path, capsy
     assert not (out / "simulation.json").exists()
 
 
+def test_cli_method_is_checked_as_the_option(tmp_path, capsys):
+    """--method is the option's, checked before any work: an unknown one, and jerk without a
+    jerk limit, are named --method (not the Python argument's name)."""
+    assert _run([str(BATTERY), "--method", "foo", "--out", str(tmp_path / "o")]) == 2
+    assert "--method = 'foo'" in _one_line(capsys.readouterr().err)
+    cfg = tmp_path / "nojerk.yaml"
+    cfg.write_text(BATTERY.read_text().replace("jerk_max: 1000.0", "jerk_max: null")
+                   .replace("method: jerk", "method: convex"))
+    assert _run([str(cfg), "--method", "jerk", "--out", str(tmp_path / "o")]) == 2
+    assert "--method = 'jerk': needs limits.jerk_max" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_from_a_trajectory_with_a_header_only(tmp_path, capsys, plans):
+    _, columns = plans()
+    write_trajectory(tmp_path / "trajectory.csv", {k: np.asarray(v)[:0] for k, v in
+                                                   columns.items()})
+    assert _run([str(BATTERY), "--from", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert "no rows after the header" in _one_line(capsys.readouterr().err)
+
+
 def test_cli_from_a_directory_without_trajectory(tmp_path, capsys):
     out = tmp_path / "sim"
     assert _run([str(BATTERY), "--from", str(tmp_path), "--out", str(out)]) == 2

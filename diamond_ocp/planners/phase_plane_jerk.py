@@ -235,6 +235,6 @@ def solve_phase_plane_jerk(problem, N: int, dyn: PathDynamics | None = None) -> 
             f"{result.traversal_time:.4g} s, {result.traversal_time / bound:.0f} times a lower "
             f"bound of the optimum ({bound:.4g} s: the jerk-free optimum, or the jerk alone "
             "over the path): where the limits leave little to spare its S-curves between "
-            "switching points cannot follow the envelope; the jerk method plans this task",
+            "switching points cannot follow the envelope (try the jerk method)",
             result=failed)
     return result

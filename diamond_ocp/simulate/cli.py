@@ -16,6 +16,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import ConfigError, DiamondError, InfeasibleError, PathError, SolverError
 
 from ._mujoco import require_mujoco
@@ -78,8 +80,10 @@ def _read_plan(from_dir: str):
         text = " ".join(str(exc).split())
         raise ConfigError(f"--from {from_dir}: trajectory.csv cannot be read: "
                           f"{text[:200]}") from None
+    if not len(rows["sd"]):
+        raise ConfigError(f"--from {from_dir}: trajectory.csv has no rows")
     for end, k in (("first", 0), ("last", -1)):
-        if not abs(rows["sd"][k]) <= REST_TOL:
+        if np.isfinite(rows["sd"][k]) and not abs(rows["sd"][k]) <= REST_TOL:
             raise ConfigError(
                 f"--from {from_dir}: trajectory.csv is not at rest at its {end} row (ṡ = "
                 f"{rows['sd'][k]:.4g} m/s at t = {rows['t'][k]:.4g} s): a plan runs from rest "
@@ -145,6 +149,13 @@ def _simulate(args) -> int:
         key, _, rest = str(exc).partition(" = ")
         raise ConfigError(f"--{key.replace('_', '-')} = {rest}") from None
     problem = load_config(args.config)
+    if args.method is not None:   # the option by its name, before any work (as solve's)
+        from ..config import check_method
+
+        check_method(args.method, "--method")
+        if args.method == "jerk" and problem.limits.jerk_max is None:
+            raise ConfigError("--method = 'jerk': needs limits.jerk_max in the config (the "
+                              "path jerk limit [m/s³])")
     out = (Path(args.out) if args.out else
            Path("out") / Path(args.config).stem / "simulate")
     if args.bandwidth is not None:

@@ -15,6 +15,7 @@ from ..errors import ConfigError, InfeasibleError, PathError, SolverError
 from ..evaluate import model_functions
 from ..plan import solve
 from ..result import Result
+from ..status import Status
 
 
 def convergence(problem: Problem, method: str, Ns=(25, 50, 100, 200, 400, 800),
@@ -22,10 +23,12 @@ def convergence(problem: Problem, method: str, Ns=(25, 50, 100, 200, 400, 800),
     """T and solve time against N; the error against ``reference`` (default: the phase-plane
     optimum at 100·max(N) steps when the problem has no jerk limit, else the largest N).
 
-    Each N is the grid itself: the grid refinement (solver.tol) is off for this study."""
+    Each N is the grid itself: the grid refinement (solver.tol) is off for this study. A grid
+    whose trajectory breaks a limit by more than 0.5 % (the phase plane below N ≈ 200-400,
+    whose s̈ is constant per step) is kept with its T; "limits_kept" says which did."""
     Ns = np.asarray(Ns, dtype=int)
     problem = problem.replace(solver={"tol": None})
-    results = [solve(problem, method, int(N)) for N in Ns]
+    results = [_kept_or_not(problem, method, int(N)) for N in Ns]
     T = np.array([r.traversal_time for r in results])
     if reference is None:
         if method in ("convex", "phase_plane"):
@@ -33,7 +36,19 @@ def convergence(problem: Problem, method: str, Ns=(25, 50, 100, 200, 400, 800),
         else:
             reference = T[-1]
     return {"N": Ns, "T": T, "solve_time": np.array([r.solve_time for r in results]),
-            "error": T / reference - 1, "reference": reference}
+            "error": T / reference - 1, "reference": reference,
+            "limits_kept": np.array([r.status.ok for r in results])}
+
+
+def _kept_or_not(problem: Problem, method: str, N: int) -> Result:
+    """solve(), or the Result of a solve whose trajectory breaks a limit (limits_exceeded):
+    a convergence study wants its T too."""
+    try:
+        return solve(problem, method, N)
+    except SolverError as exc:
+        if exc.result is None or exc.result.status is not Status.LIMITS_EXCEEDED:
+            raise
+        return exc.result
 
 
 def jerk_sweep(problem: Problem, jerk_values, N: int | None = None) -> dict[str, np.ndarray]:
