@@ -81,7 +81,8 @@ class Limit:
             # (the coefficient of "one" times 1 is itself; 0 + x is x but for the sign of
             # a zero; a sum over one element is that element; √(x²) rounds to |x| in
             # binary floating point unless x² underflows or overflows, |x| < 1.5e-154 or
-            # > 1.3e154), in ~60 % of its time (the torque at the 1801 points of a back-off check at N = 200)
+            # > 1.3e154), in ~60 % of its time (the torque at the 1801 points of a back-off
+            # check at N = 200)
             total = None
             for name, coef in coefs.items():
                 term = coef[:, :, 0]

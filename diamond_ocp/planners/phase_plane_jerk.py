@@ -110,8 +110,10 @@ def _check_times(durations, total: float) -> np.ndarray:
     jerk (at least 8 samples, at most MAX_PIECE_SAMPLES), the pieces' ends included."""
     edges = np.concatenate([[0.0], np.cumsum(durations)])
     edges[-1] = total
-    parts = [np.linspace(a, b, int(min(max((b - a) * CHECK_RATE, 8), MAX_PIECE_SAMPLES)) + 1)[:-1]
-             for a, b in itertools.pairwise(edges)]
+    counts = [int(min(max((b - a) * CHECK_RATE, 8), MAX_PIECE_SAMPLES))
+              for a, b in itertools.pairwise(edges)]
+    parts = [np.linspace(a, b, n + 1)[:-1]
+             for (a, b), n in zip(itertools.pairwise(edges), counts)]
     return np.concatenate(parts + [edges[-1:]])
 
 

@@ -193,9 +193,10 @@ def estimate(local: np.ndarray, result) -> float:
     fixed grids of 6400 intervals). With the floor, over N = 100–800 the first estimate is
     at most 1.27x below the true error, and over N = 100–400 and tol 3e-5–3e-4 (270
     solves) one ends above its tol (1.25x at N = 100, tol 3e-5) instead of five (up to
-    2.27x), for up to 14 % more iteration work (27 % at N = 400, tol 1e-4; none at 3e-4). The convex
-    method's local estimates share one sign (a coarser grid is slower everywhere): the
-    floor never binds there (the same grids, bit for bit, on those 270 solves)."""
+    2.27x), for up to 14 % more iteration work (27 % at N = 400, tol 1e-4; none at 3e-4).
+    The convex method's local estimates share one sign (a coarser grid is slower
+    everywhere): the floor never binds there (the same grids, bit for bit, on those 270
+    solves)."""
     T = result.traversal_time
     rich = max(abs(np.sum(local)), np.sum(np.abs(local)) / CANCEL)
     return float((SAFETY * rich + abs(T - result.nlp_profile.duration)) / T)

@@ -80,8 +80,6 @@ def _read_plan(from_dir: str):
         text = " ".join(str(exc).split())
         raise ConfigError(f"--from {from_dir}: trajectory.csv cannot be read: "
                           f"{text[:200]}") from None
-    if not len(rows["sd"]):
-        raise ConfigError(f"--from {from_dir}: trajectory.csv has no rows")
     for end, k in (("first", 0), ("last", -1)):
         if np.isfinite(rows["sd"][k]) and not abs(rows["sd"][k]) <= REST_TOL:
             raise ConfigError(
@@ -177,11 +175,11 @@ def _simulate(args) -> int:
         kp, kd = args.kp, args.kd
         if args.bandwidth is not None:
             kp, kd = default_pd(problem, columns, bandwidth=args.bandwidth)
+        check = (lambda nominal: _check_torques(args.from_dir, nominal)) if args.from_dir \
+            else None   # before the mismatch cases' replays
         sim = mismatch_study(problem, columns, payload_error=args.payload_error,
                              torque_error=args.torque_error, rate=args.rate, hold=args.hold,
-                             kp=kp, kd=kd, label=label)
-        if args.from_dir:
-            _check_torques(args.from_dir, sim)
+                             kp=kp, kd=kd, label=label, on_nominal=check)
         import matplotlib
 
         matplotlib.use("Agg")  # files only, no display

@@ -355,16 +355,20 @@ def check_mismatch(payload_error, torque_error) -> None:
 
 
 def mismatch_study(problem, columns, payload_error: float = 0.5, torque_error: float = 0.05,
-                   **settings) -> SimulationResult:
+                   on_nominal=None, **settings) -> SimulationResult:
     """The zero-mismatch replay with the mismatch cases in ``.cases``.
 
     Cases: payload (1 ± payload_error)·m_payload, torque scaled by 1 ± torque_error; each
     with the same controller (``settings``: rate, hold, kp, kd, numerics) as the nominal.
+    on_nominal: None, or called with the nominal replay before the cases are run (a check
+    that may raise).
     """
     check_mismatch(payload_error, torque_error)
     if any(k in settings for k in ("payload_error", "torque_scale")):
         raise ConfigError("mismatch_study sets payload_error and torque_scale itself")
     nominal = simulate(problem, columns, label=settings.pop("label", "nominal"), **settings)
+    if on_nominal is not None:
+        on_nominal(nominal)
     cases = []
     if payload_error > 0 and problem.robot.m_payload > 0:
         for sign in (1, -1):
